@@ -1,0 +1,562 @@
+"""Aircraft description: the TOML file format, its validation and the parsed description.
+
+Body ("geometry") axes follow AVL: x aft, y right (starboard), z up; lengths in metres. Angles are
+in degrees in the file and in radians in everything this module returns. The format is documented
+in ``docs/aircraft_format.md``; every error names the file, the key and how to fix it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "AircraftFileError",
+    "Air",
+    "Reference",
+    "Mass",
+    "Section",
+    "Control",
+    "Surface",
+    "RotorSection",
+    "Rotor",
+    "Aircraft",
+    "load_aircraft",
+    "parse_aircraft",
+    "DEFAULT_AIRCRAFT",
+]
+
+DEFAULT_AIRCRAFT = "default"
+
+
+class AircraftFileError(ValueError):
+    """An aircraft file that cannot be used, with the file, the key and the fix in the message."""
+
+
+# --------------------------------------------------------------------------------------------
+# Parsed description (plain frozen dataclasses of floats and numpy arrays; SI units, radians)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Air:
+    density: float = 1.225  # kg/m^3 (ISA sea level)
+    viscosity: float = 1.81e-5  # Pa s
+    speed_of_sound: float = 340.3  # m/s
+
+
+@dataclass(frozen=True)
+class Reference:
+    area: float  # m^2
+    chord: float  # m
+    span: float  # m
+    point: np.ndarray  # (3,) m
+    speed: float  # m/s, for the fixed q_ref used in hover
+
+
+@dataclass(frozen=True)
+class Mass:
+    mass: float  # kg
+    cg: np.ndarray  # (3,) m
+    inertia: np.ndarray  # (3, 3) kg m^2
+
+
+@dataclass(frozen=True)
+class Section:
+    le: np.ndarray  # (3,) m
+    chord: float  # m
+    twist: float  # rad, positive leading edge up
+
+
+@dataclass(frozen=True)
+class Control:
+    name: str
+    hinge: float  # chord fraction of the hinge line
+    span: tuple[float, float]  # fraction of the semispan covered
+    mirror_sign: float  # +1 symmetric, -1 antisymmetric on the mirrored half
+
+
+@dataclass(frozen=True)
+class Surface:
+    name: str
+    mirror: bool
+    panels_chord: int
+    panels_span: int
+    spacing_span: str
+    spacing_chord: str
+    naca: str | None  # 4-digit code, or None for a parabolic camber line
+    camber: float  # max camber / chord for the parabolic line (used when naca is None)
+    cd0: float
+    cd2: float
+    cl_max: float
+    sections: tuple[Section, ...]
+    controls: tuple[Control, ...]
+
+
+@dataclass(frozen=True)
+class RotorSection:
+    cl0: float
+    cl_alpha: float  # 1/rad
+    cl_min: float
+    cl_max: float
+    cd0: float
+    cd2: float
+    cl_cd0: float
+    re_ref: float
+    re_exp: float
+
+
+@dataclass(frozen=True)
+class Rotor:
+    name: str
+    group: str
+    hub: np.ndarray  # (3,) m
+    axis: np.ndarray  # (3,) unit thrust direction at tilt 0
+    tilt_axis: np.ndarray | None  # (3,) unit vector, None for a fixed rotor
+    tilt_range: tuple[float, float]  # rad
+    spin: float  # +1 ccw, -1 cw (seen from behind the disk, looking along the thrust)
+    diameter: float  # m
+    hub_radius: float  # m
+    blades: int
+    r_over_R: np.ndarray
+    chord_over_R: np.ndarray
+    twist: np.ndarray  # rad
+    section: RotorSection
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * self.diameter
+
+    @property
+    def tilts(self) -> bool:
+        return self.tilt_axis is not None
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity: JAX treats it as static
+class Aircraft:
+    name: str
+    source: str  # file path, or "default"
+    sha256: str  # hash of the file's bytes (saved models record it)
+    reference: Reference
+    mass: Mass
+    air: Air
+    surfaces: tuple[Surface, ...]
+    rotors: tuple[Rotor, ...]
+    extra: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def rotor_names(self) -> tuple[str, ...]:
+        return tuple(r.name for r in self.rotors)
+
+    @property
+    def tilt_rotor_names(self) -> tuple[str, ...]:
+        return tuple(r.name for r in self.rotors if r.tilts)
+
+    @property
+    def groups(self) -> dict[str, tuple[str, ...]]:
+        out: dict[str, list[str]] = {}
+        for r in self.rotors:
+            out.setdefault(r.group, []).append(r.name)
+        return {k: tuple(v) for k, v in out.items()}
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        names: list[str] = []
+        for s in self.surfaces:
+            for c in s.controls:
+                if c.name not in names:
+                    names.append(c.name)
+        return tuple(names)
+
+    @property
+    def weight(self) -> float:
+        return self.mass.mass * 9.80665
+
+
+# --------------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------------
+class _Ctx:
+    """Where in which file a value sits, for error messages."""
+
+    def __init__(self, source: str, where: str = ""):
+        self.source = source
+        self.where = where
+
+    def sub(self, where: str) -> _Ctx:
+        return _Ctx(self.source, f"{self.where}.{where}" if self.where else where)
+
+    def fail(self, key: str, got: Any, expected: str, fix: str) -> AircraftFileError:
+        loc = f"{self.where}.{key}" if self.where else key
+        return AircraftFileError(
+            f"{self.source}: key '{loc}': got {got!r}, expected {expected}. Fix: {fix}"
+        )
+
+
+def _check_keys(table: dict, ctx: _Ctx, required: set[str], optional: set[str]) -> None:
+    if not isinstance(table, dict):
+        raise AircraftFileError(
+            f"{ctx.source}: '{ctx.where}' must be a table, got {type(table).__name__}"
+        )
+    unknown = sorted(set(table) - required - optional)
+    if unknown:
+        allowed = ", ".join(sorted(required | optional))
+        raise AircraftFileError(
+            f"{ctx.source}: unknown key '{ctx.where + '.' if ctx.where else ''}{unknown[0]}'. "
+            f"Allowed keys here: {allowed}. Fix: remove it or correct its spelling."
+        )
+    missing = sorted(required - set(table))
+    if missing:
+        raise AircraftFileError(
+            f"{ctx.source}: missing key '{ctx.where + '.' if ctx.where else ''}{missing[0]}'. "
+            f"Fix: add it (see docs/aircraft_format.md)."
+        )
+
+
+def _number(t: dict, key: str, ctx: _Ctx, *, positive=False, nonneg=False, default=None,
+            lo=None, hi=None, unit="") -> float:
+    if key not in t:
+        if default is None:
+            raise ctx.fail(key, "nothing", f"a number{unit}", "add the key")
+        return float(default)
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ctx.fail(key, v, f"a finite number{unit}", "write a plain number")
+    v = float(v)
+    if positive and v <= 0:
+        raise ctx.fail(key, v, f"a positive number{unit}", "use a value > 0")
+    if nonneg and v < 0:
+        raise ctx.fail(key, v, f"a non-negative number{unit}", "use a value >= 0")
+    if lo is not None and v < lo or hi is not None and v > hi:
+        raise ctx.fail(key, v, f"a number in [{lo}, {hi}]{unit}", "bring it into range")
+    return v
+
+
+def _integer(t: dict, key: str, ctx: _Ctx, *, lo=1, hi=10_000, default=None) -> int:
+    if key not in t:
+        if default is None:
+            raise ctx.fail(key, "nothing", "an integer", "add the key")
+        return int(default)
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ctx.fail(key, v, f"an integer in [{lo}, {hi}]", "write a whole number in range")
+    return int(v)
+
+
+def _vector(t: dict, key: str, ctx: _Ctx, n: int = 3, *, unit=False, default=None) -> np.ndarray:
+    if key not in t:
+        if default is None:
+            raise ctx.fail(key, "nothing", f"a list of {n} numbers", "add the key")
+        return np.asarray(default, dtype=float)
+    v = t[key]
+    ok = isinstance(v, list) and len(v) == n and all(
+        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v
+    )
+    if not ok:
+        raise ctx.fail(key, v, f"a list of {n} finite numbers", f"write e.g. {[0.0] * n}")
+    a = np.asarray(v, dtype=float)
+    if unit:
+        norm = float(np.linalg.norm(a))
+        if norm < 1e-9:
+            raise ctx.fail(key, v, "a non-zero direction vector", "give a vector of length > 0")
+        a = a / norm
+    return a
+
+
+def _array(t: dict, key: str, ctx: _Ctx) -> np.ndarray:
+    v = t.get(key)
+    ok = isinstance(v, list) and len(v) >= 2 and all(
+        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v
+    )
+    if not ok:
+        raise ctx.fail(key, v, "a list of at least 2 finite numbers", "write e.g. [0.2, 1.0]")
+    return np.asarray(v, dtype=float)
+
+
+def _string(t: dict, key: str, ctx: _Ctx, *, choices=None, default=None) -> str:
+    if key not in t:
+        if default is None:
+            raise ctx.fail(key, "nothing", "a string", "add the key")
+        return default
+    v = t[key]
+    if not isinstance(v, str) or not v:
+        raise ctx.fail(key, v, "a non-empty string", 'write e.g. "name"')
+    if choices is not None and v not in choices:
+        raise ctx.fail(key, v, f"one of {sorted(choices)}", f"use one of {sorted(choices)}")
+    return v
+
+
+def _bool(t: dict, key: str, ctx: _Ctx, default: bool) -> bool:
+    v = t.get(key, default)
+    if not isinstance(v, bool):
+        raise ctx.fail(key, v, "true or false", "write true or false (lower case)")
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+def _parse_reference(t: dict, ctx: _Ctx) -> Reference:
+    _check_keys(t, ctx, {"area", "chord", "span", "point", "speed"}, set())
+    return Reference(
+        area=_number(t, "area", ctx, positive=True, unit=" [m^2]"),
+        chord=_number(t, "chord", ctx, positive=True, unit=" [m]"),
+        span=_number(t, "span", ctx, positive=True, unit=" [m]"),
+        point=_vector(t, "point", ctx),
+        speed=_number(t, "speed", ctx, positive=True, unit=" [m/s]"),
+    )
+
+
+def _parse_mass(t: dict, ctx: _Ctx) -> Mass:
+    _check_keys(t, ctx, {"mass", "cg", "inertia"}, {"products"})
+    ixx, iyy, izz = _vector(t, "inertia", ctx)
+    if min(ixx, iyy, izz) <= 0:
+        raise ctx.fail("inertia", t["inertia"], "positive moments of inertia [kg m^2]",
+                       "use values > 0")
+    ixy, ixz, iyz = _vector(t, "products", ctx, default=[0.0, 0.0, 0.0])
+    inertia = np.array([[ixx, -ixy, -ixz], [-ixy, iyy, -iyz], [-ixz, -iyz, izz]])
+    return Mass(mass=_number(t, "mass", ctx, positive=True, unit=" [kg]"),
+                cg=_vector(t, "cg", ctx), inertia=inertia)
+
+
+def _parse_air(t: dict, ctx: _Ctx) -> Air:
+    _check_keys(t, ctx, set(), {"density", "viscosity", "speed_of_sound"})
+    d = Air()
+    return Air(
+        density=_number(t, "density", ctx, positive=True, default=d.density),
+        viscosity=_number(t, "viscosity", ctx, positive=True, default=d.viscosity),
+        speed_of_sound=_number(t, "speed_of_sound", ctx, positive=True,
+                               default=d.speed_of_sound),
+    )
+
+
+def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
+    _check_keys(
+        t, ctx, {"name", "section"},
+        {"mirror", "panels_chord", "panels_span", "spacing_span", "spacing_chord", "airfoil",
+         "polar", "control"},
+    )
+    name = _string(t, "name", ctx)
+    ctx = _Ctx(ctx.source, f"surface '{name}'")
+    airfoil = t.get("airfoil", {"camber": 0.0})
+    actx = ctx.sub("airfoil")
+    _check_keys(airfoil, actx, set(), {"naca", "camber"})
+    if ("naca" in airfoil) == ("camber" in airfoil):
+        raise actx.fail("naca", airfoil, "exactly one of naca or camber",
+                        'write airfoil = { naca = "2412" } or airfoil = { camber = 0.0 }')
+    naca = None
+    camber = 0.0
+    if "naca" in airfoil:
+        naca = airfoil["naca"]
+        if not (isinstance(naca, str) and len(naca) == 4 and naca.isdigit()):
+            raise actx.fail("naca", naca, "a 4-digit NACA code as a string", 'write naca = "0012"')
+        if naca[0] != "0" and naca[1] == "0":
+            raise actx.fail("naca", naca, "a camber position digit 1-9 when camber is non-zero",
+                            'write e.g. "2412"')
+    else:
+        camber = _number(airfoil, "camber", actx, lo=-0.15, hi=0.15)
+    polar = t.get("polar", {})
+    pctx = ctx.sub("polar")
+    _check_keys(polar, pctx, set(), {"cd0", "cd2", "cl_max"})
+    sections_raw = t["section"]
+    if not isinstance(sections_raw, list) or len(sections_raw) < 2:
+        raise ctx.fail("section", sections_raw, "at least two [[surface.section]] tables",
+                       "add a root and a tip section")
+    sections = []
+    for i, s in enumerate(sections_raw):
+        sctx = ctx.sub(f"section[{i}]")
+        _check_keys(s, sctx, {"le", "chord"}, {"twist_deg"})
+        sections.append(Section(
+            le=_vector(s, "le", sctx),
+            chord=_number(s, "chord", sctx, positive=True, unit=" [m]"),
+            twist=math.radians(_number(s, "twist_deg", sctx, default=0.0, lo=-45, hi=45)),
+        ))
+    for a, b in zip(sections, sections[1:], strict=False):
+        if np.linalg.norm(b.le - a.le) < 1e-9:
+            raise ctx.fail("section", "two sections at the same leading edge",
+                           "sections at distinct spanwise positions", "move or remove one")
+    controls = []
+    for i, c in enumerate(t.get("control", [])):
+        cctx = ctx.sub(f"control[{i}]")
+        _check_keys(c, cctx, {"name"}, {"hinge", "span", "mirror_sign"})
+        span = _vector(c, "span", cctx, n=2, default=[0.0, 1.0])
+        if not 0.0 <= span[0] < span[1] <= 1.0:
+            raise cctx.fail("span", list(span), "two fractions 0 <= start < end <= 1",
+                            "write e.g. span = [0.0, 1.0]")
+        sign = _number(c, "mirror_sign", cctx, default=1.0)
+        if sign not in (1.0, -1.0):
+            raise cctx.fail("mirror_sign", sign, "+1 or -1", "use 1 (elevator) or -1 (aileron)")
+        controls.append(Control(
+            name=_string(c, "name", cctx),
+            hinge=_number(c, "hinge", cctx, default=0.75, lo=0.0, hi=0.99),
+            span=(float(span[0]), float(span[1])),
+            mirror_sign=sign,
+        ))
+    return Surface(
+        name=name,
+        mirror=_bool(t, "mirror", ctx, False),
+        panels_chord=_integer(t, "panels_chord", ctx, hi=64, default=6),
+        panels_span=_integer(t, "panels_span", ctx, hi=400, default=12),
+        spacing_span=_string(t, "spacing_span", ctx, choices={"cosine", "uniform"},
+                             default="cosine"),
+        spacing_chord=_string(t, "spacing_chord", ctx, choices={"cosine", "uniform"},
+                              default="uniform"),
+        naca=naca,
+        camber=camber,
+        cd0=_number(polar, "cd0", pctx, nonneg=True, default=0.0),
+        cd2=_number(polar, "cd2", pctx, nonneg=True, default=0.0),
+        cl_max=_number(polar, "cl_max", pctx, positive=True, default=1.4),
+        sections=tuple(sections),
+        controls=tuple(controls),
+    )
+
+
+_ROTOR_SECTION_KEYS = {"cl0", "cl_alpha", "cl_min", "cl_max", "cd0", "cd2", "cl_cd0", "re_ref",
+                       "re_exp"}
+
+
+def _parse_rotor(t: dict, ctx: _Ctx) -> Rotor:
+    _check_keys(
+        t, ctx,
+        {"name", "hub", "axis", "spin", "diameter", "blades", "r_over_R", "chord_over_R",
+         "twist_deg", "section"},
+        {"group", "tilt_axis", "tilt_range_deg", "hub_radius"},
+    )
+    name = _string(t, "name", ctx)
+    ctx = _Ctx(ctx.source, f"rotor '{name}'")
+    diameter = _number(t, "diameter", ctx, positive=True, unit=" [m]")
+    hub_radius = _number(t, "hub_radius", ctx, nonneg=True, default=0.1 * diameter / 2)
+    if hub_radius >= 0.5 * diameter:
+        raise ctx.fail("hub_radius", hub_radius, f"less than the radius {diameter / 2} m",
+                       "use a smaller hub radius")
+    r = _array(t, "r_over_R", ctx)
+    c = _array(t, "chord_over_R", ctx)
+    tw = _array(t, "twist_deg", ctx)
+    for key, arr in (("chord_over_R", c), ("twist_deg", tw)):
+        if len(arr) != len(r):
+            raise ctx.fail(key, list(arr), f"{len(r)} values, one per r_over_R entry",
+                           "give r_over_R, chord_over_R and twist_deg the same length")
+    if np.any(np.diff(r) <= 0) or r[0] < 0 or r[-1] > 1.0:
+        raise ctx.fail("r_over_R", list(r), "strictly increasing fractions in [0, 1]",
+                       "sort the stations and keep them within the blade")
+    if np.any(c <= 0):
+        raise ctx.fail("chord_over_R", list(c), "positive chords", "use values > 0")
+    sec = t["section"]
+    sctx = ctx.sub("section")
+    _check_keys(sec, sctx, _ROTOR_SECTION_KEYS, set())
+    section = RotorSection(
+        cl0=_number(sec, "cl0", sctx),
+        cl_alpha=_number(sec, "cl_alpha", sctx, positive=True, unit=" [1/rad]"),
+        cl_min=_number(sec, "cl_min", sctx),
+        cl_max=_number(sec, "cl_max", sctx),
+        cd0=_number(sec, "cd0", sctx, nonneg=True),
+        cd2=_number(sec, "cd2", sctx, nonneg=True),
+        cl_cd0=_number(sec, "cl_cd0", sctx),
+        re_ref=_number(sec, "re_ref", sctx, positive=True),
+        re_exp=_number(sec, "re_exp", sctx, lo=-2.0, hi=0.0),
+    )
+    if not section.cl_min < section.cl0 < section.cl_max:
+        raise sctx.fail("cl_max", section.cl_max, f"cl_min < cl0 < cl_max (cl0 = {section.cl0})",
+                        "check the section's lift limits")
+    axis = _vector(t, "axis", ctx, unit=True)
+    tilt_axis = None
+    tilt_range = (0.0, 0.0)
+    if "tilt_axis" in t:
+        tilt_axis = _vector(t, "tilt_axis", ctx, unit=True)
+        if abs(float(tilt_axis @ axis)) > 0.999:
+            raise ctx.fail("tilt_axis", t["tilt_axis"], "an axis not parallel to the thrust axis",
+                           "tilt about an axis perpendicular to 'axis'")
+        lo, hi = _vector(t, "tilt_range_deg", ctx, n=2, default=[0.0, 90.0])
+        if not -180 <= lo < hi <= 180:
+            raise ctx.fail("tilt_range_deg", [lo, hi], "[min, max] with min < max in degrees",
+                           "write e.g. tilt_range_deg = [0.0, 110.0]")
+        tilt_range = (math.radians(lo), math.radians(hi))
+    elif "tilt_range_deg" in t:
+        raise ctx.fail("tilt_range_deg", t["tilt_range_deg"], "no tilt range on a fixed rotor",
+                       "add tilt_axis, or remove tilt_range_deg")
+    spin = _string(t, "spin", ctx, choices={"ccw", "cw"})
+    return Rotor(
+        name=name,
+        group=_string(t, "group", ctx, default=name),
+        hub=_vector(t, "hub", ctx),
+        axis=axis,
+        tilt_axis=tilt_axis,
+        tilt_range=tilt_range,
+        spin=1.0 if spin == "ccw" else -1.0,
+        diameter=diameter,
+        hub_radius=hub_radius,
+        blades=_integer(t, "blades", ctx, lo=1, hi=12),
+        r_over_R=r,
+        chord_over_R=c,
+        twist=np.radians(tw),
+        section=section,
+    )
+
+
+def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Aircraft:
+    """Validate a TOML document already read into a dict and return the :class:`Aircraft`."""
+    ctx = _Ctx(source)
+    _check_keys(data, ctx, {"reference", "mass"}, {"name", "air", "surface", "rotor"})
+    surfaces = tuple(_parse_surface(s, _Ctx(source, f"surface[{i}]"))
+                     for i, s in enumerate(data.get("surface", [])))
+    rotors = tuple(_parse_rotor(r, _Ctx(source, f"rotor[{i}]"))
+                   for i, r in enumerate(data.get("rotor", [])))
+    if not surfaces and not rotors:
+        raise AircraftFileError(f"{source}: no [[surface]] and no [[rotor]]. Fix: describe at "
+                                "least one lifting surface or one rotor.")
+    for kind, names in (("surface", [s.name for s in surfaces]),
+                        ("rotor", [r.name for r in rotors])):
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise AircraftFileError(f"{source}: {kind} name '{sorted(dup)[0]}' is used twice. "
+                                    "Fix: give every one a unique name.")
+    clash = {r.group for r in rotors} & {r.name for r in rotors} - {
+        r.name for r in rotors if r.group == r.name}
+    if clash:
+        raise AircraftFileError(f"{source}: '{sorted(clash)[0]}' is both a rotor name and another "
+                                "rotor's group. Fix: rename one of them.")
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise ctx.fail("name", name, "a string", 'write name = "my aircraft"')
+    return Aircraft(
+        name=name,
+        source=source,
+        sha256=sha256,
+        reference=_parse_reference(data["reference"], ctx.sub("reference")),
+        mass=_parse_mass(data["mass"], ctx.sub("mass")),
+        air=_parse_air(data.get("air", {}), ctx.sub("air")),
+        surfaces=surfaces,
+        rotors=rotors,
+    )
+
+
+def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
+    """Read and validate an aircraft file; ``"default"`` gives the embedded 6-rotor tilt-rotor.
+
+    Raises
+    ------
+    AircraftFileError
+        If the file is missing, is not valid TOML, or breaks the format; the message names the
+        file, the key and the fix.
+    """
+    if str(path) == DEFAULT_AIRCRAFT:
+        raw = resources.files("vtol_aero").joinpath("data/default_aircraft.toml").read_bytes()
+        source = "default"
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise AircraftFileError(f"{p}: no such file. Fix: give the path of an aircraft TOML "
+                                    "file, or 'default' for the embedded aircraft.")
+        raw = p.read_bytes()
+        source = str(p)
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise AircraftFileError(f"{source}: not valid TOML ({exc}). Fix: check the syntax near "
+                                "the position given.") from None
+    return parse_aircraft(data, source=source, sha256=hashlib.sha256(raw).hexdigest())

@@ -1,0 +1,250 @@
+"""Blade-element momentum propeller solver in the QPROP formulation (Drela, 2006).
+
+Every radial station has one unknown, the angle ``psi`` that places the local velocity triangle on
+the circle of Kutta-Joukowski-consistent solutions::
+
+    Wa = Ua/2 + U sin(psi)/2,   Wt = Ut/2 + U cos(psi)/2,   U = |(Ua, Ut)|
+
+and the residual is the difference between the circulation implied by the induced swirl (with
+Prandtl's tip loss) and the circulation of the section polar. Stations are independent, so the
+root search is a vectorised bracketed scan followed by bisection; the root is differentiated
+implicitly (``d psi = -R_theta d theta / R_psi``) with a ``custom_jvp`` whose rule is itself
+differentiable, so Jacobians, reverse mode and Hessians never unroll the iterations.
+
+Units: SI and radians. ``omega`` is the rotor speed [rad/s], never negative.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .aircraft import Air, Rotor
+
+__all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "solve_rotor", "section_polar"]
+
+_N_SCAN = 32  # bracket scan points per station
+_N_BISECT = 40  # bisection halvings after the scan (pi/32 / 2**40 ~ 1e-13 rad)
+_OMEGA_FLOOR = 60.0  # rad/s: below ~600 RPM the blade is solved at a floor speed, loads scaled
+
+
+class RotorParams(eqx.Module):
+    """Blade geometry and section data of one rotor, resampled on ``n`` stations (arrays (n,))."""
+
+    r: jax.Array  # station radius [m]
+    dr: jax.Array  # station width [m]
+    chord: jax.Array  # [m]
+    beta: jax.Array  # blade pitch angle [rad]
+    radius: jax.Array  # tip radius R [m] (scalar)
+    blades: jax.Array  # blade count B (scalar, float)
+    cl0: jax.Array
+    cl_alpha: jax.Array
+    cl_min: jax.Array
+    cl_max: jax.Array
+    cd0: jax.Array
+    cd2: jax.Array
+    cl_cd0: jax.Array
+    re_ref: jax.Array
+    re_exp: jax.Array
+
+
+class RotorSolution(NamedTuple):
+    """One rotor's solution. Station arrays have shape (n,); the rest are scalars."""
+
+    thrust: jax.Array  # [N] along the thrust axis
+    torque: jax.Array  # [N m] absorbed by the rotor (positive when driven)
+    power: jax.Array  # [W] shaft power Q * omega
+    va: jax.Array  # axial induced velocity at the disk per station [m/s]
+    vt: jax.Array  # tangential (swirl) induced velocity at the disk per station [m/s]
+    va_mean: jax.Array  # area-weighted disk average [m/s]
+    vt_mean: jax.Array  # area-weighted disk average [m/s]
+    residual: jax.Array  # largest |residual| / (W c) over the stations (a convergence check)
+
+
+def build_rotor_params(rotor: Rotor, n_stations: int = 16) -> RotorParams:
+    """Resample a rotor's blade tables on ``n_stations`` cosine-spaced stations.
+
+    Station centres sit mid-interval, so no station lies exactly on the hub or the tip (where
+    Prandtl's factor vanishes).
+    """
+    R = rotor.radius
+    r_root = max(rotor.hub_radius, rotor.r_over_R[0] * R)
+    edges = r_root + (R - r_root) * 0.5 * (1.0 - np.cos(np.linspace(0.0, np.pi, n_stations + 1)))
+    r = 0.5 * (edges[1:] + edges[:-1])
+    dr = np.diff(edges)
+    chord = np.interp(r / R, rotor.r_over_R, rotor.chord_over_R) * R
+    beta = np.interp(r / R, rotor.r_over_R, rotor.twist)
+    s = rotor.section
+    f = lambda x: jnp.asarray(float(x))  # noqa: E731
+    return RotorParams(
+        r=jnp.asarray(r), dr=jnp.asarray(dr), chord=jnp.asarray(chord), beta=jnp.asarray(beta),
+        radius=f(R), blades=f(rotor.blades), cl0=f(s.cl0), cl_alpha=f(s.cl_alpha),
+        cl_min=f(s.cl_min), cl_max=f(s.cl_max), cd0=f(s.cd0), cd2=f(s.cd2), cl_cd0=f(s.cl_cd0),
+        re_ref=f(s.re_ref), re_exp=f(s.re_exp),
+    )
+
+
+def _softplus(x, w):
+    return w * jnp.logaddexp(0.0, x / w)
+
+
+def _smooth_clip(x, lo, hi, w=0.02):
+    """Clip ``x`` to [lo, hi] with rounded corners of width ``w`` (C-infinity)."""
+    return lo + _softplus(x - lo, w) - _softplus(x - hi, w)
+
+
+def section_polar(p: RotorParams, alpha, reynolds, mach):
+    """QPROP-style section polar: linear lift with Prandtl-Glauert, smooth stall clip, Re-scaled
+    parabolic drag plus a post-stall term. Returns (cl, cd)."""
+    beta_pg = jnp.sqrt(1.0 - jnp.minimum(mach, 0.9) ** 2)
+    cl_lin = (p.cl0 + p.cl_alpha * alpha) / beta_pg
+    cl = _smooth_clip(cl_lin, p.cl_min, p.cl_max)
+    re = jnp.sqrt(reynolds**2 + 1.0e6)  # floor near Re = 1000 keeps the power law finite
+    cd = (p.cd0 + p.cd2 * (cl - p.cl_cd0) ** 2) * (re / p.re_ref) ** p.re_exp
+    stall_angle = (cl_lin - cl) / p.cl_alpha  # how far past the clip, as an angle
+    cd = cd + 2.0 * jnp.sin(stall_angle) ** 2
+    return cl, cd
+
+
+def _triangle(psi, Ua, Ut):
+    U = jnp.sqrt(Ua**2 + Ut**2 + 1e-12)
+    Wa = 0.5 * (Ua + U * jnp.sin(psi))
+    Wt = 0.5 * (Ut + U * jnp.cos(psi))
+    return Wa, Wt
+
+
+def _station_forces(psi, Ua, Ut, p: RotorParams, air: tuple):
+    """Velocities, circulations and section coefficients at the stations for a given psi."""
+    rho, mu, a_sound = air
+    Wa, Wt = _triangle(psi, Ua, Ut)
+    va = Wa - Ua
+    vt = Ut - Wt
+    W = jnp.sqrt(Wa**2 + Wt**2 + 1e-12)
+    phi = jnp.arctan2(Wa, Wt)
+    cl, cd = section_polar(p, p.beta - phi, rho * W * p.chord / mu, W / a_sound)
+    # Prandtl tip loss with the wake advance ratio; Wt and lambda_w are floored smoothly so a
+    # section with reversed or vanishing swirl velocity keeps finite values and gradients.
+    Wt_s = 0.5 * (Wt + jnp.sqrt(Wt**2 + 1e-4))
+    lam_w = (p.r / p.radius) * Wa / Wt_s
+    lam_abs = jnp.sqrt(lam_w**2 + 1e-6)
+    f = 0.5 * p.blades * (1.0 - p.r / p.radius) / lam_abs
+    F = (2.0 / jnp.pi) * jnp.arccos(jnp.clip(jnp.exp(-f), 0.0, 1.0 - 1e-12))
+    gamma_wake = vt * (4.0 * jnp.pi * p.r / p.blades) * F * jnp.sqrt(
+        1.0 + (4.0 * lam_w * p.radius / (jnp.pi * p.blades * p.r)) ** 2
+    )
+    gamma_blade = 0.5 * W * p.chord * cl
+    return dict(Wa=Wa, Wt=Wt, W=W, va=va, vt=vt, cl=cl, cd=cd,
+                residual=gamma_wake - gamma_blade)
+
+
+def _residual(psi, theta):
+    Ua, Ut, p, air = theta
+    return _station_forces(psi, Ua, Ut, p, air)["residual"]
+
+
+def _solve_psi_impl(theta):
+    """Bracketed root of the residual per station (not differentiated: see ``_solve_psi``)."""
+    Ua, Ut, p, air = theta
+    psi0 = jnp.arctan2(Ua, Ut)  # zero induced velocity
+    # Propeller roots lie in (psi0, pi/2); windmilling roots in (-|psi0|, psi0). The scan spans
+    # both and takes the highest upward crossing, which is the physical branch in both regimes.
+    lo = jnp.maximum(-jnp.abs(psi0) - 0.2, psi0 - jnp.pi + 0.05)
+    hi = jnp.full_like(psi0, 0.5 * jnp.pi)
+    s = jnp.linspace(0.0, 1.0, _N_SCAN)[:, None]
+    grid = lo[None, :] + s * (hi - lo)[None, :]  # (K, n)
+    res = jax.vmap(lambda g: _residual(g, theta))(grid)
+    up = (res[:-1] < 0.0) & (res[1:] >= 0.0)
+    k_idx = jnp.arange(_N_SCAN - 1)[:, None]
+    k_up = jnp.max(jnp.where(up, k_idx, -1), axis=0)
+    k_best = jnp.argmin(jnp.abs(res), axis=0)  # fallback when no bracket exists
+    found = k_up >= 0
+    k = jnp.where(found, k_up, jnp.minimum(k_best, _N_SCAN - 2))
+    cols = jnp.arange(grid.shape[1])
+    a = grid[k, cols]
+    b = grid[k + 1, cols]
+
+    def bisect(_, ab):
+        a, b = ab
+        m = 0.5 * (a + b)
+        rm = _residual(m, theta)
+        left = rm >= 0.0  # root in [a, m]
+        return jnp.where(left, a, m), jnp.where(left, m, b)
+
+    a, b = jax.lax.fori_loop(0, _N_BISECT, bisect, (a, b))
+    psi_bracketed = 0.5 * (a + b)
+    return jnp.where(found, psi_bracketed, grid[k_best, cols])
+
+
+@jax.custom_jvp
+def _solve_psi(theta):
+    return _solve_psi_impl(theta)
+
+
+@_solve_psi.defjvp
+def _solve_psi_jvp(primals, tangents):
+    (theta,), (dtheta,) = primals, tangents
+    psi = _solve_psi(theta)
+    r_psi = jax.jvp(lambda q: _residual(q, theta), (psi,), (jnp.ones_like(psi),))[1]
+    r_theta = jax.jvp(lambda th: _residual(psi, th), (theta,), (dtheta,))[1]
+    # Implicit function theorem, station by station. R_psi > 0 at a bracketed root; the guard only
+    # matters at a fallback point (no bracket), where it keeps the tangent finite.
+    r_psi = jnp.where(jnp.abs(r_psi) > 1e-9, r_psi, jnp.where(r_psi >= 0, 1e-9, -1e-9))
+    return psi, -r_theta / r_psi
+
+
+def _omega_floor(omega):
+    """Smooth, monotone map with omega_eff(0) = floor and omega_eff = omega for omega >> floor."""
+    x = omega / _OMEGA_FLOOR
+    return omega + _OMEGA_FLOOR * jnp.exp(-(x**2))
+
+
+def solve_rotor(p: RotorParams, omega, v_axial, air: Air | tuple, ua=0.0, ut=0.0) -> RotorSolution:
+    """Solve one rotor.
+
+    Parameters
+    ----------
+    p : RotorParams
+    omega : rotor speed [rad/s] (>= 0; 0 is a stopped rotor and gives zero loads)
+    v_axial : freestream component through the disk along the thrust axis, positive for a
+        propeller advancing into the flow [m/s]
+    air : :class:`~vtol_aero.aircraft.Air` or (density, viscosity, speed of sound)
+    ua, ut : externally induced axial and tangential velocity at the stations [m/s]
+
+    Returns
+    -------
+    RotorSolution
+    """
+    air = (air.density, air.viscosity, air.speed_of_sound) if isinstance(air, Air) else air
+    # A stopped or very slow rotor is solved at a floor speed and its loads scaled by
+    # (omega/omega_eff)^2 (velocities by omega/omega_eff): exact in the limit of thrust ~ omega^2,
+    # zero at omega = 0, and smooth with finite gradients there.
+    omega_eff = _omega_floor(omega)
+    scale = omega / omega_eff
+    Ua = v_axial + ua + jnp.zeros_like(p.r)
+    Ut = omega_eff * p.r - ut
+    theta = (Ua, Ut, p, air)
+    psi = _solve_psi(theta)
+    st = _station_forces(psi, Ua, Ut, p, air)
+    rho = air[0]
+    q_c = 0.5 * rho * st["W"] * p.chord * p.blades
+    dT = q_c * (st["cl"] * st["Wt"] - st["cd"] * st["Wa"]) * p.dr
+    dQ = q_c * (st["cl"] * st["Wa"] + st["cd"] * st["Wt"]) * p.r * p.dr
+    thrust = scale**2 * jnp.sum(dT)
+    torque = scale**2 * jnp.sum(dQ)
+    area_w = p.r * p.dr / jnp.sum(p.r * p.dr)
+    va = scale * st["va"]
+    vt = scale * st["vt"]
+    return RotorSolution(
+        thrust=thrust,
+        torque=torque,
+        power=torque * omega,
+        va=va,
+        vt=vt,
+        va_mean=jnp.sum(area_w * va),
+        vt_mean=jnp.sum(area_w * vt),
+        residual=jnp.max(jnp.abs(st["residual"]) / (st["W"] * p.chord)),
+    )

@@ -1,0 +1,385 @@
+"""The low-fidelity aerodynamic model (the paper's BLOFI): propeller stage + airframe stage.
+
+    operating point --propeller stage (BEMT)--> RotorState --airframe stage (VLM + slipstream)--> Loads
+
+The two stages are public: the surrogates replace or correct exactly the :class:`RotorState` that
+passes between them. Everything here is a pure, jittable JAX function of arrays; conversions from
+degrees and RPM happen only in :meth:`LowFidelityModel.operating_point`.
+
+Conventions (also in ``docs/conventions.md``): geometry axes x aft, y right, z up (AVL). The air
+velocity relative to the aircraft is ``V (cos a cos b, -sin b, sin a cos b)``. Forces are reported
+in wind axes (lift up, drag along the air velocity, side = lift x drag, i.e. to the right at zero
+sideslip); moments about the reference point in body axes (roll right-wing-down, pitch nose-up,
+yaw nose-right positive), i.e. (-Mx, My, -Mz) of geometry axes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .aircraft import Aircraft, load_aircraft
+from .bemt import RotorParams, build_rotor_params, solve_rotor
+from .lattice import LatticeGeometry, build_lattice_geometry
+from .slipstream import slipstream_velocity
+from .vlm import VortexLattice, build_vortex_lattice, panel_forces, solve_circulation
+
+__all__ = ["OperatingPoint", "RotorState", "Loads", "LowFidelityModel", "COEFFICIENTS",
+           "InputError"]
+
+COEFFICIENTS = ("CL", "CD", "CY", "Cl", "Cm", "Cn")
+RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+
+
+class InputError(ValueError):
+    """An operating point that the model refuses: what was given, what is expected, the fix."""
+
+
+class OperatingPoint(NamedTuple):
+    """SI units and radians. Arrays may carry leading batch axes."""
+
+    speed: jax.Array  # airspeed [m/s]
+    alpha: jax.Array  # angle of attack [rad]
+    beta: jax.Array  # sideslip [rad]
+    omega: jax.Array  # (n_rotor,) rotor speed [rad/s]
+    tilt: jax.Array  # (n_rotor,) tilt angle [rad] (ignored for fixed rotors)
+    deflection: jax.Array  # (n_control,) control deflections [rad], trailing edge down positive
+
+
+class RotorState(NamedTuple):
+    """What passes from the propeller stage to the airframe stage (one entry per rotor)."""
+
+    thrust: jax.Array  # (n_rotor,) [N] along the thrust axis
+    torque: jax.Array  # (n_rotor,) [N m]
+    va: jax.Array  # (n_rotor,) disk-averaged axial induced velocity [m/s]
+    vt: jax.Array  # (n_rotor,) disk-averaged tangential induced velocity [m/s]
+
+
+class Loads(NamedTuple):
+    force_wind: jax.Array  # (3,) lift, drag, side [N]
+    moment_body: jax.Array  # (3,) roll, pitch, yaw [N m]
+    coefficients: jax.Array  # (6,) CL CD CY Cl Cm Cn on the freestream q (NaN at V = 0)
+    coefficients_ref: jax.Array  # (6,) the same on q_ref = 1/2 rho speed_ref^2
+    power: jax.Array  # total shaft power [W]
+    force_geom: jax.Array  # (3,) total force in geometry axes [N]
+    moment_geom: jax.Array  # (3,) total moment about the reference point, geometry axes [N m]
+    airframe_force_geom: jax.Array  # (3,) the lattice's share of force_geom [N]
+    rotor_power: jax.Array  # (n_rotor,) [W]
+    rotors: RotorState
+    strip_cl: jax.Array  # (n_strip,) section normal-force coefficient on the local q
+    cl_max_ratio: jax.Array  # smooth max over strips of strip_cl / cl_max (> 1: a strip stalls)
+
+
+def _wind_axes(alpha, beta):
+    ca, sa, cb, sb = jnp.cos(alpha), jnp.sin(alpha), jnp.cos(beta), jnp.sin(beta)
+    drag_dir = jnp.stack([ca * cb, -sb, sa * cb])
+    lift_dir = jnp.stack([-sa, jnp.zeros_like(sa), ca])
+    side_dir = jnp.cross(lift_dir, drag_dir)
+    return drag_dir, lift_dir, side_dir
+
+
+class LowFidelityModel(eqx.Module):
+    """BEMT propellers + blown-wing vortex lattice for one aircraft.
+
+    The influence matrix and its LU factors are built once here and reused by every call.
+
+    Examples
+    --------
+    >>> import vtol_aero
+    >>> model = vtol_aero.LowFidelityModel(vtol_aero.load_aircraft("default"))
+    >>> loads = model.evaluate(speed=30.0, alpha_deg=3.0, rpm={"tilt": 7000.0})
+    >>> float(loads.force_wind[0]) > 0.0
+    True
+    """
+
+    vlm: VortexLattice | None
+    rotor_params: RotorParams | None
+    hub: jax.Array  # (n_r, 3)
+    axis0: jax.Array  # (n_r, 3)
+    tilt_axis: jax.Array  # (n_r, 3), zeros for fixed rotors
+    spin: jax.Array  # (n_r,)
+    radius: jax.Array  # (n_r,)
+    ref_point: jax.Array  # (3,)
+    aircraft: Aircraft = eqx.field(static=True)
+    geometry: LatticeGeometry | None = eqx.field(static=True)
+    rho: float = eqx.field(static=True)
+    air: tuple = eqx.field(static=True)
+
+    def __init__(self, aircraft: Aircraft | str = "default", n_stations: int = 16):
+        if not isinstance(aircraft, Aircraft):
+            aircraft = load_aircraft(aircraft)
+        self.aircraft = aircraft
+        a = aircraft.air
+        self.air = (a.density, a.viscosity, a.speed_of_sound)
+        self.rho = a.density
+        if aircraft.surfaces:
+            self.geometry = build_lattice_geometry(aircraft)
+            self.vlm = build_vortex_lattice(self.geometry)
+        else:
+            self.geometry = None
+            self.vlm = None
+        rotors = aircraft.rotors
+        if rotors:
+            params = [build_rotor_params(r, n_stations) for r in rotors]
+            self.rotor_params = jax.tree.map(lambda *x: jnp.stack(x), *params)
+        else:
+            self.rotor_params = None
+        n = len(rotors)
+        self.hub = jnp.asarray(np.array([r.hub for r in rotors]).reshape(n, 3))
+        self.axis0 = jnp.asarray(np.array([r.axis for r in rotors]).reshape(n, 3))
+        self.tilt_axis = jnp.asarray(np.array(
+            [r.tilt_axis if r.tilts else np.zeros(3) for r in rotors]).reshape(n, 3))
+        self.spin = jnp.asarray(np.array([r.spin for r in rotors], dtype=float).reshape(n))
+        self.radius = jnp.asarray(np.array([r.radius for r in rotors], dtype=float).reshape(n))
+        self.ref_point = jnp.asarray(aircraft.reference.point)
+
+    # ---------------------------------------------------------------- sizes and names
+    @property
+    def n_rotors(self) -> int:
+        return len(self.aircraft.rotors)
+
+    @property
+    def n_controls(self) -> int:
+        return len(self.aircraft.control_names)
+
+    @property
+    def q_ref(self) -> float:
+        return 0.5 * self.rho * self.aircraft.reference.speed**2
+
+    # ---------------------------------------------------------------- kernels (pure JAX)
+    def rotor_axes(self, tilt):
+        """Thrust directions (n_r, 3) at tilt angles (n_r,) [rad] (Rodrigues' rotation)."""
+        k = self.tilt_axis
+        v = self.axis0
+        c = jnp.cos(tilt)[:, None]
+        s = jnp.sin(tilt)[:, None]
+        kv = jnp.sum(k * v, axis=1, keepdims=True)
+        rotated = v * c + jnp.cross(k, v) * s + k * kv * (1.0 - c)
+        tilting = jnp.sum(k * k, axis=1, keepdims=True) > 0.5
+        return jnp.where(tilting, rotated, v)
+
+    def freestream(self, op: OperatingPoint):
+        """Air velocity relative to the aircraft, geometry axes (3,) [m/s]."""
+        drag_dir, _, _ = _wind_axes(op.alpha, op.beta)
+        return op.speed * drag_dir
+
+    def propeller(self, op: OperatingPoint) -> tuple[RotorState, jax.Array]:
+        """Propeller stage: each rotor's thrust, torque and disk-averaged induced velocities.
+
+        Uses the freestream component along each rotor's axis (edgewise flow is ignored in this
+        model, as in the paper's low-fidelity model). Returns (RotorState, BEMT residual (n_r,)).
+        """
+        if self.rotor_params is None:
+            z = jnp.zeros((0,))
+            return RotorState(z, z, z, z), z
+        axes = self.rotor_axes(op.tilt)
+        v_axial = -axes @ self.freestream(op)
+        sol = jax.vmap(solve_rotor, in_axes=(0, 0, 0, None))(
+            self.rotor_params, op.omega, v_axial, self.air)
+        return RotorState(sol.thrust, sol.torque, sol.va_mean, sol.vt_mean), sol.residual
+
+    def airframe(self, op: OperatingPoint, rotors: RotorState) -> Loads:
+        """Airframe stage: lattice loads in the rotors' slipstreams plus the rotors' own loads."""
+        rho = self.rho
+        u_inf = self.freestream(op)
+        drag_dir, lift_dir, side_dir = _wind_axes(op.alpha, op.beta)
+        axes = self.rotor_axes(op.tilt)
+        ref = self.ref_point
+
+        force = jnp.zeros(3)
+        moment = jnp.zeros(3)
+        strip_cl = jnp.zeros((0,))
+        cl_ratio = jnp.asarray(0.0)
+        if self.vlm is not None:
+            vl = self.vlm
+            n_p = vl.cp.shape[0]
+            pts = jnp.concatenate([vl.cp, vl.mid, vl.strip_center])
+            v_on = jnp.broadcast_to(u_inf, pts.shape)
+            if self.n_rotors:
+                v_axial = -axes @ u_inf
+                v_slip = jax.vmap(slipstream_velocity, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+                    pts, self.hub, axes, self.radius, v_axial, rotors.va, rotors.vt, self.spin)
+                v_on = v_on + jnp.sum(v_slip, axis=0)
+            v_cp, v_mid, v_strip = v_on[:n_p], v_on[n_p:2 * n_p], v_on[2 * n_p:]
+            theta = vl.theta0 + vl.control_gain @ op.deflection
+            gamma = solve_circulation(vl, v_cp, theta)
+            f_panel, _ = panel_forces(vl, gamma, v_mid, rho)
+            # profile drag strip by strip, on the local onset velocity (freestream + slipstream)
+            f_strip = jax.ops.segment_sum(f_panel, vl.strip, num_segments=vl.n_strips)
+            v2 = jnp.sum(v_strip**2, axis=1) + 1e-6
+            area = vl.strip_chord * vl.strip_width
+            strip_cl = 2.0 * jnp.sum(f_strip * vl.strip_normal, axis=1) / (rho * v2 * area)
+            cd = vl.strip_cd0 + vl.strip_cd2 * strip_cl**2
+            d_strip = (0.5 * rho * area * cd * jnp.sqrt(v2))[:, None] * v_strip
+            force = jnp.sum(f_panel, axis=0) + jnp.sum(d_strip, axis=0)
+            moment = (jnp.sum(jnp.cross(vl.mid - ref, f_panel), axis=0)
+                      + jnp.sum(jnp.cross(vl.strip_center - ref, d_strip), axis=0))
+            # smooth maximum (log-sum-exp, sharpness 50) of |cl| / cl_max over the strips
+            ratio = jnp.abs(strip_cl) / vl.strip_cl_max
+            cl_ratio = jax.nn.logsumexp(50.0 * ratio) / 50.0
+        airframe_force = force
+        rotor_power = rotors.torque * op.omega
+        if self.n_rotors:
+            f_rot = rotors.thrust[:, None] * axes
+            m_rot = jnp.cross(self.hub - ref, f_rot) + (rotors.torque * self.spin)[:, None] * axes
+            force = force + jnp.sum(f_rot, axis=0)
+            moment = moment + jnp.sum(m_rot, axis=0)
+
+        f_wind = jnp.stack([force @ lift_dir, force @ drag_dir, force @ side_dir])
+        m_body = jnp.stack([-moment[0], moment[1], -moment[2]])
+        r = self.aircraft.reference
+        scale = jnp.array([r.area, r.area, r.area, r.area * r.span, r.area * r.chord,
+                           r.area * r.span])
+        raw = jnp.concatenate([f_wind[jnp.array([0, 1, 2])], m_body])
+        q = 0.5 * rho * op.speed**2
+        q_safe = jnp.where(q > 0.0, q, 1.0)
+        coeffs = jnp.where(q > 0.0, raw / (q_safe * scale), jnp.nan)
+        return Loads(
+            force_wind=f_wind, moment_body=m_body, coefficients=coeffs,
+            coefficients_ref=raw / (self.q_ref * scale), power=jnp.sum(rotor_power),
+            force_geom=force, moment_geom=moment, airframe_force_geom=airframe_force,
+            rotor_power=rotor_power, rotors=rotors, strip_cl=strip_cl, cl_max_ratio=cl_ratio,
+        )
+
+    def __call__(self, op: OperatingPoint) -> Loads:
+        """Both stages for one operating point (``jax.vmap`` it for a batch)."""
+        rotors, _ = self.propeller(op)
+        return self.airframe(op, rotors)
+
+    # ---------------------------------------------------------------- user-facing edge
+    def operating_point(self, speed, alpha_deg=0.0, beta_deg=0.0, rpm=None, tilt_deg=None,
+                        deflect_deg=None) -> OperatingPoint:
+        """Build a validated :class:`OperatingPoint` from user units.
+
+        Parameters
+        ----------
+        speed : airspeed [m/s], >= 0 (scalar or array; arrays broadcast to a batch)
+        alpha_deg, beta_deg : angle of attack and sideslip [deg]
+        rpm : {rotor name or group: RPM}; rotors not named are stopped (0 RPM)
+        tilt_deg : {tilting rotor name or group: deg}; unnamed tilting rotors sit at the low end
+            of their range
+        deflect_deg : {control name: deg}, trailing edge down positive; unnamed controls are 0
+
+        Raises
+        ------
+        InputError
+            For unknown names, NaN or infinite values, negative RPM or speed, a tilt outside its
+            range.
+        """
+        ac = self.aircraft
+        rpm = dict(rpm or {})
+        tilt_deg = dict(tilt_deg or {})
+        deflect_deg = dict(deflect_deg or {})
+        scalars = {"speed": speed, "alpha_deg": alpha_deg, "beta_deg": beta_deg}
+        values = list(scalars.values()) + list(rpm.values()) + list(tilt_deg.values()) + list(
+            deflect_deg.values())
+        try:
+            shape = np.broadcast_shapes(*(np.shape(v) for v in values))
+        except ValueError:
+            raise InputError("operating point: the inputs' shapes do not broadcast together "
+                             f"({[np.shape(v) for v in values]}). Fix: give scalars or arrays "
+                             "of one batch shape.") from None
+
+        def arr(name, v):
+            a = np.broadcast_to(np.asarray(v, dtype=float), shape)
+            if not np.all(np.isfinite(a)):
+                raise InputError(f"operating point: {name} = {v!r} is not finite. Fix: give a "
+                                 "finite number.")
+            return a
+
+        speed_a = arr("speed", speed)
+        if np.any(speed_a < 0):
+            raise InputError(f"operating point: speed = {speed!r} m/s is negative. Fix: give the "
+                             "airspeed magnitude (>= 0) and set the direction with alpha/beta.")
+        alpha_a = arr("alpha_deg", alpha_deg)
+        beta_a = arr("beta_deg", beta_deg)
+        for nm, a in (("alpha_deg", alpha_a), ("beta_deg", beta_a)):
+            if np.any(np.abs(a) > 90.0):
+                raise InputError(f"operating point: {nm} = {a.flat[0]!r} lies outside "
+                                 "[-90, 90] deg. Fix: give an angle in degrees within range.")
+        groups = ac.groups
+        names = ac.rotor_names
+
+        def expand(key, table, what, allowed):
+            if key in allowed:
+                return (key,)
+            if key in groups and any(n in allowed for n in groups[key]):
+                return tuple(n for n in groups[key] if n in allowed)
+            choices = sorted(set(allowed) | {g for g, m in groups.items()
+                                             if any(n in allowed for n in m)})
+            raise InputError(f"operating point: unknown {what} '{key}'. Expected one of "
+                             f"{choices}. Fix: use a name or group from the aircraft file.")
+
+        omega = np.zeros(shape + (len(names),))
+        for key, v in rpm.items():
+            a = arr(f"rpm[{key}]", v)
+            if np.any(a < 0):
+                raise InputError(f"operating point: rpm[{key}] = {v!r} is negative. Fix: give a "
+                                 "rotor speed >= 0 RPM (0 is a stopped rotor); reverse spin is "
+                                 "set by 'spin' in the aircraft file.")
+            for n in expand(key, rpm, "rotor", names):
+                omega[..., names.index(n)] = a * RPM_TO_RAD_S
+        tilt = np.zeros(shape + (len(names),))
+        tilting = ac.tilt_rotor_names
+        for i, r in enumerate(ac.rotors):
+            if r.tilts:
+                tilt[..., i] = r.tilt_range[0]
+        for key, v in tilt_deg.items():
+            a = arr(f"tilt_deg[{key}]", v)
+            for n in expand(key, tilt_deg, "tilting rotor", tilting):
+                r = ac.rotors[names.index(n)]
+                lo, hi = np.degrees(r.tilt_range)
+                if np.any(a < lo - 1e-9) or np.any(a > hi + 1e-9):
+                    raise InputError(f"operating point: tilt_deg[{key}] = {v!r} lies outside "
+                                     f"rotor '{n}''s range [{lo:g}, {hi:g}] deg. Fix: give a "
+                                     "tilt within tilt_range_deg of the aircraft file.")
+                tilt[..., names.index(n)] = np.radians(a)
+        controls = ac.control_names
+        defl = np.zeros(shape + (len(controls),))
+        for key, v in deflect_deg.items():
+            a = arr(f"deflect_deg[{key}]", v)
+            if key not in controls:
+                raise InputError(f"operating point: unknown control '{key}'. Expected one of "
+                                 f"{list(controls)}. Fix: use a control name from the aircraft "
+                                 "file.")
+            if np.any(np.abs(a) > 45.0):
+                raise InputError(f"operating point: deflect_deg[{key}] = {v!r} exceeds 45 deg, "
+                                 "beyond the small-angle lattice model. Fix: keep |deflection| "
+                                 "<= 45 deg.")
+            defl[..., controls.index(key)] = np.radians(a)
+        j = jnp.asarray
+        return OperatingPoint(j(speed_a), j(np.radians(alpha_a)), j(np.radians(beta_a)), j(omega),
+                              j(tilt), j(defl))
+
+    def evaluate(self, speed, alpha_deg=0.0, beta_deg=0.0, rpm=None, tilt_deg=None,
+                 deflect_deg=None) -> Loads:
+        """Validate user inputs and evaluate (batched if any input is an array)."""
+        op = self.operating_point(speed, alpha_deg, beta_deg, rpm, tilt_deg, deflect_deg)
+        if op.speed.ndim == 0:
+            return _evaluate_one(self, op)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[op.speed.ndim:]), op)
+        out = _evaluate_batch(self, flat)
+        return jax.tree.map(lambda x: x.reshape(op.speed.shape + x.shape[1:]), out)
+
+    def bemt_residual(self, op: OperatingPoint) -> jax.Array:
+        """Largest normalised BEMT residual per rotor (a convergence check; ~1e-12 when solved)."""
+        return _residual_one(self, op)
+
+
+@eqx.filter_jit
+def _evaluate_one(model: LowFidelityModel, op: OperatingPoint) -> Loads:
+    return model(op)
+
+
+@eqx.filter_jit
+def _evaluate_batch(model: LowFidelityModel, op: OperatingPoint) -> Loads:
+    return jax.vmap(model)(op)
+
+
+@eqx.filter_jit
+def _residual_one(model: LowFidelityModel, op: OperatingPoint) -> jax.Array:
+    return model.propeller(op)[1]
