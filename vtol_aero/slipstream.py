@@ -32,8 +32,8 @@ def contraction_ratio(x, R, v_axial, v0):
     A reversed or vanishing through-flow (``v_axial < 0``) is floored smoothly at zero for the
     contraction, and the ratio is kept in [0.5, 2] so a windmilling disk cannot blow the tube up.
     """
-    v = 0.5 * (v_axial + jnp.sqrt(v_axial**2 + 1e-4))
-    ratio2 = (v + v0 + 1e-3) / (v + v0 * _g(x, R) + 1e-3)
+    v = 0.5 * (v_axial + jnp.sqrt(v_axial**2 + 1e-8))
+    ratio2 = (v + v0 + 1e-9) / (v + v0 * _g(x, R) + 1e-9)
     ratio2 = jnp.clip(ratio2, 0.25, 4.0)
     return jnp.sqrt(ratio2)
 

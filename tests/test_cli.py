@@ -1,0 +1,59 @@
+"""The command line, run as a user would (subprocess)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import vtol_aero
+
+CLI = [sys.executable, "-m", "vtol_aero.cli"]
+
+
+def run(*args):
+    return subprocess.run(CLI + list(args), capture_output=True, text=True, timeout=300)
+
+
+def test_evaluate_json_is_consistent_with_the_python_api():
+    r = run("evaluate", "--speed", "30", "--alpha-deg", "3", "--rpm", "tilt=6000",
+            "--deflect-deg", "elevator=2", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    for key in ("forces_wind_N", "moments_body_N_m", "coefficients", "coefficients_ref",
+                "power_W", "rotors"):
+        assert key in d
+    assert set(d["rotors"]["star"]) >= {"thrust_N", "torque_N_m", "power_W",
+                                        "induced_axial_mps", "induced_tangential_mps"}
+    loads = vtol_aero.LowFidelityModel().evaluate(speed=30.0, alpha_deg=3.0, rpm={"tilt": 6000},
+                                                   deflect_deg={"elevator": 2.0})
+    assert d["forces_wind_N"]["lift"] == pytest.approx(float(loads.force_wind[0]), rel=1e-12)
+    # lift on q: the coefficient the JSON reports is the force over q S
+    q = 0.5 * 1.225 * 30.0**2
+    assert d["coefficients"]["CL"] == pytest.approx(d["forces_wind_N"]["lift"] / (q * 0.9))
+
+
+def test_hover_json_has_null_freestream_coefficients():
+    r = run("evaluate", "--speed", "0", "--rpm", "hover=4000", "--json")
+    d = json.loads(r.stdout)
+    assert d["coefficients"]["CL"] is None and d["coefficients_ref"]["CL"] > 0
+
+
+def test_view_writes_a_png(tmp_path):
+    out = tmp_path / "g.png"
+    r = run("view", "--speed", "20", "--rpm", "tilt=7000", "--tilt-deg", "tilt=30", "-o",
+            str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("args, words", [
+    (("evaluate", "--rpm", "hover=-5"), "negative"),
+    (("evaluate", "--rpm", "hover"), "NAME=NUMBER"),
+    (("evaluate", "nope.toml"), "no such file"),
+])
+def test_user_errors_are_one_line_without_traceback(args, words):
+    r = run(*args)
+    assert r.returncode == 2
+    assert words in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,90 @@
+"""Pictures a user looks at to check an aircraft file: lattice, rotors, slipstream tubes and the
+spanwise loading at one operating point."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import PolyCollection  # noqa: E402
+
+from .model import Loads, LowFidelityModel, OperatingPoint  # noqa: E402
+from .slipstream import contraction_ratio  # noqa: E402
+
+__all__ = ["plot_aircraft"]
+
+
+def _disk(hub, axis, radius, n=48):
+    """Points on a rotor disk's rim (n, 3)."""
+    a = axis / np.linalg.norm(axis)
+    t = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
+    t /= np.linalg.norm(t)
+    u = np.cross(a, t)
+    ang = np.linspace(0, 2 * np.pi, n)
+    return hub + radius * (np.outer(np.cos(ang), t) + np.outer(np.sin(ang), u))
+
+
+def plot_aircraft(model: LowFidelityModel, op: OperatingPoint, loads: Loads, path,
+                  tube_length: float = 1.5):
+    """Top and side views with rotors and slipstream tubes, and the spanwise loading c*cl."""
+    geom = model.geometry
+    fig = plt.figure(figsize=(13, 8.5))
+    ax_top = fig.add_subplot(2, 2, 1)
+    ax_side = fig.add_subplot(2, 2, 2)
+    ax_load = fig.add_subplot(2, 1, 2)
+    axes = np.asarray(model.rotor_axes(op.tilt)) if model.n_rotors else np.zeros((0, 3))
+    for ax, (i, j), title in ((ax_top, (1, 0), "top view (y right, x aft)"),
+                              (ax_side, (0, 2), "side view (x aft, z up)")):
+        if geom is not None:
+            polys = geom.corners[:, :, [i, j]]
+            ax.add_collection(PolyCollection(polys, facecolors="#cfe2f3", edgecolors="#3d6e9e",
+                                             linewidths=0.4))
+            ax.plot(geom.cp[:, i], geom.cp[:, j], ".", ms=1.5, color="#3d6e9e")
+        rs = loads.rotors
+        for k, rotor in enumerate(model.aircraft.rotors):
+            hub, a, R = rotor.hub, axes[k], rotor.radius
+            rim = _disk(hub, a, R)
+            ax.plot(rim[:, i], rim[:, j], color="#c0392b", lw=1.2)
+            ax.annotate(rotor.name, (hub[i], hub[j]), fontsize=7, ha="center")
+            if abs(float(rs.va[k])) < 1e-9:
+                continue  # stopped rotor: no slipstream
+            x = np.linspace(0.0, tube_length, 30)
+            v_ax = float(-a @ np.asarray(model.freestream(op)))
+            rsr = np.asarray(contraction_ratio(x, R, v_ax, float(rs.va[k]))) * R
+            centre = hub[None] - np.outer(x, a)
+            side = np.cross(a, [0, 0, 1.0] if (i, j) == (1, 0) else [0, 1.0, 0])
+            if np.linalg.norm(side) < 1e-6:
+                side = np.cross(a, [1.0, 0, 0])
+            side /= np.linalg.norm(side)
+            for sgn in (1, -1):
+                edge = centre + sgn * rsr[:, None] * side
+                ax.plot(edge[:, i], edge[:, j], color="#e67e22", lw=0.8, ls="--")
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("xyz"[i] + " [m]")
+        ax.set_ylabel("xyz"[j] + " [m]")
+    ax_top.invert_yaxis()  # x aft drawn downwards, so the nose points up the page
+    if geom is not None:
+        strip_y = geom.strip_center[:, 1]
+        ccl = np.asarray(loads.strip_cl) * geom.strip_chord
+        for s, name in enumerate(geom.surface_names):
+            sel = geom.strip_surface == s
+            if abs(geom.strip_normal[sel][:, 2]).mean() < 0.5:
+                continue  # vertical surface: no spanwise lift loading
+            order = np.argsort(strip_y[sel])
+            ax_load.plot(strip_y[sel][order], ccl[sel][order], "o-", ms=3, label=name)
+        ax_load.axhline(0, color="k", lw=0.5)
+        ax_load.set_xlabel("y [m]")
+        ax_load.set_ylabel("c * cl [m]")
+        ax_load.legend(fontsize=8)
+    ax_load.set_title(
+        f"spanwise loading at V = {float(op.speed):.1f} m/s, alpha = "
+        f"{np.degrees(float(op.alpha)):.1f} deg (slipstream tubes drawn for this point)",
+        fontsize=10)
+    fig.suptitle(model.aircraft.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
