@@ -101,6 +101,7 @@ def main():
     x = jnp.array([15.0, 4.0, 7000.0, 6500.0, 45.0, 50.0, 3.0, 3000.0])
     value = jax.jit(f)
     value_jac = jax.jit(lambda z: (f(z), jax.jacfwd(f)(z)))
+    value_jrev = jax.jit(lambda z: (f(z), jax.jacrev(f)(z)))
     t0 = time.perf_counter()
     block(value(x))
     t_compile_v = time.perf_counter() - t0
@@ -113,7 +114,9 @@ def main():
     t_v = timeit(lambda: block(value(x)))
     t_j = timeit(lambda: block(value_jac(x)))
     rows.append(("one point: value", f"{t_v * 1e3:.3f} ms", "paper reports 338 ms (BLOFI)"))
-    rows.append(("one point: value + Jacobian", f"{t_j * 1e3:.3f} ms", "target <= 2 ms"))
+    t_r = timeit(lambda: block(value_jrev(x)))
+    rows.append(("one point: value + Jacobian (fwd)", f"{t_j * 1e3:.3f} ms", "target <= 2 ms"))
+    rows.append(("one point: value + Jacobian (rev)", f"{t_r * 1e3:.3f} ms", "target <= 2 ms"))
     xb = x + jnp.linspace(-1, 1, 1000)[:, None] * jnp.array([10, 4, 2000, 2000, 40, 40, 5, 2000])
     vb = jax.jit(jax.vmap(f))
     jb = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))

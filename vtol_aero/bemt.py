@@ -28,7 +28,8 @@ from .aircraft import Air, Rotor
 __all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "solve_rotor", "section_polar"]
 
 _N_SCAN = 32  # bracket scan points per station
-_N_BISECT = 40  # bisection halvings after the scan (pi/32 / 2**40 ~ 1e-13 rad)
+_N_BISECT = 8  # bisection halvings after the scan (bracket ~ 0.1 rad / 2**8 ~ 4e-4 rad)
+_N_NEWTON = 3  # safeguarded Newton steps after that (quadratic: to round-off)
 _OMEGA_FLOOR = 60.0  # rad/s: below ~600 RPM the blade is solved at a floor speed, loads scaled
 
 
@@ -167,15 +168,18 @@ def _solve_psi_impl(theta):
     a = grid[k, cols]
     b = grid[k + 1, cols]
 
-    def bisect(_, ab):
-        a, b = ab
+    # A few halvings, then safeguarded Newton steps (kept inside the bracket). The loops are
+    # unrolled: a handful of fused steps is much cheaper on a CPU than a while loop.
+    for _ in range(_N_BISECT):
         m = 0.5 * (a + b)
-        rm = _residual(m, theta)
-        left = rm >= 0.0  # root in [a, m]
-        return jnp.where(left, a, m), jnp.where(left, m, b)
-
-    a, b = jax.lax.fori_loop(0, _N_BISECT, bisect, (a, b))
-    psi_bracketed = 0.5 * (a + b)
+        left = _residual(m, theta) >= 0.0  # root in [a, m]
+        a, b = jnp.where(left, a, m), jnp.where(left, m, b)
+    psi = 0.5 * (a + b)
+    for _ in range(_N_NEWTON):
+        r, dr = jax.jvp(lambda q: _residual(q, theta), (psi,), (jnp.ones_like(psi),))
+        step = r / jnp.where(jnp.abs(dr) > 1e-12, dr, 1e-12)
+        psi = jnp.clip(psi - step, a, b)
+    psi_bracketed = psi
     return jnp.where(found, psi_bracketed, grid[k_best, cols])
 
 

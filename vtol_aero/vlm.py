@@ -80,7 +80,8 @@ class VortexLattice(eqx.Module):
     strip_cl_max: jax.Array
     aic_lu: jax.Array  # (N, N) LU factors of the normal-wash influence matrix
     aic_piv: jax.Array  # (N,)
-    w_mid: jax.Array  # (N, N, 3) velocity at bound midpoint i per unit circulation j
+    w_mid: jax.Array  # (3N, N): row 3i+k = velocity component k at bound midpoint i per unit
+    # circulation j (a plain matrix, so an evaluation is one matrix-vector product)
     n_strips: int = eqx.field(static=True)
 
 
@@ -108,7 +109,8 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
         strip_chord=j(geom.strip_chord), strip_width=j(geom.strip_width),
         strip_center=j(geom.strip_center), strip_normal=j(geom.strip_normal),
         strip_cd0=j(geom.strip_cd0), strip_cd2=j(geom.strip_cd2),
-        strip_cl_max=j(geom.strip_cl_max), aic_lu=lu, aic_piv=piv, w_mid=influence(mid),
+        strip_cl_max=j(geom.strip_cl_max), aic_lu=lu, aic_piv=piv,
+        w_mid=jnp.transpose(influence(mid), (0, 2, 1)).reshape(-1, a.shape[0]),
         n_strips=geom.n_strips,
     )
 
@@ -134,7 +136,7 @@ def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho):
 
     Returns (forces (N, 3) [N], local velocity at the bound midpoints (N, 3) [m/s]).
     """
-    v_local = v_mid_onset + jnp.einsum("ijk,j->ik", vl.w_mid, gamma)
+    v_local = v_mid_onset + (vl.w_mid @ gamma).reshape(-1, 3)
     return rho * gamma[:, None] * jnp.cross(v_local, vl.b - vl.a), v_local
 
 
