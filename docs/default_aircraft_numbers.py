@@ -1,18 +1,49 @@
 """Regenerates the numbers in docs/default_aircraft.md (hover RPM, cruise trims, static margin)."""
-import numpy as np, scipy.optimize as so, jax
-import vtol_aero as va
-m = va.LowFidelityModel("default"); W = m.aircraft.weight
-lift = lambda r: float(m.evaluate(speed=0.0, rpm={"hover": r}).force_wind[0])
-r = so.brentq(lambda r: lift(r)-W, 1000, 5000); L = m.evaluate(speed=0.0, rpm={"hover": r})
-print("hover rpm", r, "power", float(L.power), "T each", float(L.rotors.thrust[0]), "T5000", lift(5000)/4, "va", float(L.rotors.va[0]))
-for V in [30, 35, 40, 45]:
-    def res(x):
-        a, k, de = x
-        L = m.evaluate(speed=V, alpha_deg=a, rpm={"tilt":k*1000}, deflect_deg={"elevator":de})
-        return [float(L.force_wind[0]-W)/W, float(L.force_wind[1])/W, float(L.moment_body[1])/W]
-    s = so.root(res, [2,7,0]); a,k,de = s.x
-    L = m.evaluate(speed=V, alpha_deg=a, rpm={"tilt":k*1000}, deflect_deg={"elevator":de})
-    print(V, "alpha %.2f rpm %.0f elev %.2f power %.0f CL %.3f T %.2f" % (a, k*1000, de, float(L.power), float(L.coefficients[0]), float(L.rotors.thrust[-1])))
-def coeffs(al):
-    op = m.operating_point(speed=30.0)._replace(alpha=al); c = m(op).coefficients; return jax.numpy.stack([c[0], c[4]])
-d = jax.jit(jax.jacfwd(coeffs))(0.03); print("CLa", float(d[0]), "Cma", float(d[1]), "SM", float(-d[1]/d[0]))
+
+import jax
+import jax.numpy as jnp
+import scipy.optimize
+
+import vtol_aero
+
+
+def main():
+    m = vtol_aero.LowFidelityModel("default")
+    weight = m.aircraft.weight
+
+    def hover_lift(rpm):
+        return float(m.evaluate(speed=0.0, rpm={"hover": rpm}).force_wind[0])
+
+    rpm = scipy.optimize.brentq(lambda r: hover_lift(r) - weight, 1000.0, 5000.0)
+    hover = m.evaluate(speed=0.0, rpm={"hover": rpm})
+    print(f"hover: {rpm:.0f} RPM, {float(hover.power):.0f} W, "
+          f"{float(hover.rotors.thrust[0]):.1f} N per rotor, va {float(hover.rotors.va[0]):.2f} "
+          f"m/s; at 5000 RPM {hover_lift(5000.0) / 4:.1f} N per rotor")
+    for speed in (30.0, 35.0, 40.0, 45.0):
+        def point(x, speed=speed):
+            alpha, krpm, elevator = x
+            return m.evaluate(speed=speed, alpha_deg=alpha, rpm={"tilt": 1000 * krpm},
+                              deflect_deg={"elevator": elevator})
+
+        def residual(x, point=point):
+            loads = point(x)
+            lift, drag, _ = (float(v) for v in loads.force_wind)
+            return [(lift - weight) / weight, drag / weight, float(loads.moment_body[1]) / weight]
+
+        sol = scipy.optimize.root(residual, [2.0, 7.0, 0.0])
+        loads = point(sol.x)
+        print(f"cruise {speed:.0f} m/s: alpha {sol.x[0]:.2f} deg, {1000 * sol.x[1]:.0f} RPM, "
+              f"elevator {sol.x[2]:.2f} deg, CL {float(loads.coefficients[0]):.3f}, "
+              f"power {float(loads.power):.0f} W")
+
+    def coeffs(alpha):
+        c = m(m.operating_point(speed=30.0)._replace(alpha=alpha)).coefficients
+        return jnp.stack([c[0], c[4]])
+
+    d_cl, d_cm = jax.jit(jax.jacfwd(coeffs))(0.03)
+    print(f"CL_alpha {float(d_cl):.3f} /rad, Cm_alpha {float(d_cm):.3f} /rad, "
+          f"static margin {float(-d_cm / d_cl):.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,6 +1,6 @@
 """The low-fidelity aerodynamic model (the paper's BLOFI): propeller stage + airframe stage.
 
-    operating point --propeller stage (BEMT)--> RotorState --airframe stage (VLM + slipstream)--> Loads
+    operating point --propeller (BEMT)--> RotorState --airframe (VLM + slipstream)--> Loads
 
 The two stages are public: the surrogates replace or correct exactly the :class:`RotorState` that
 passes between them. Everything here is a pure, jittable JAX function of arrays; conversions from
