@@ -304,7 +304,7 @@ class LowFidelityModel(eqx.Module):
         groups = ac.groups
         names = ac.rotor_names
 
-        def expand(key, table, what, allowed):
+        def expand(key, what, allowed):
             if key in allowed:
                 return (key,)
             if key in groups and any(n in allowed for n in groups[key]):
@@ -321,7 +321,7 @@ class LowFidelityModel(eqx.Module):
                 raise InputError(f"operating point: rpm[{key}] = {v!r} is negative. Fix: give a "
                                  "rotor speed >= 0 RPM (0 is a stopped rotor); reverse spin is "
                                  "set by 'spin' in the aircraft file.")
-            for n in expand(key, rpm, "rotor", names):
+            for n in expand(key, "rotor", names):
                 omega[..., names.index(n)] = a * RPM_TO_RAD_S
         tilt = np.zeros(shape + (len(names),))
         tilting = ac.tilt_rotor_names
@@ -330,7 +330,7 @@ class LowFidelityModel(eqx.Module):
                 tilt[..., i] = r.tilt_range[0]
         for key, v in tilt_deg.items():
             a = arr(f"tilt_deg[{key}]", v)
-            for n in expand(key, tilt_deg, "tilting rotor", tilting):
+            for n in expand(key, "tilting rotor", tilting):
                 r = ac.rotors[names.index(n)]
                 lo, hi = np.degrees(r.tilt_range)
                 if np.any(a < lo - 1e-9) or np.any(a > hi + 1e-9):
