@@ -108,8 +108,7 @@ def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:
         xi = _spacing(surf.panels_chord, surf.spacing_chord)
         z = _camber(surf, xi)
         slope = np.diff(z) / np.diff(xi)  # mean camber slope of each chordwise panel
-        sides = [(False, 1.0)] + ([(True, None)] if surf.mirror else [])
-        for mirrored, _ in sides:
+        for mirrored in (False, True) if surf.mirror else (False,):
             le_t, c_t, tw_mid, t_mid = _half(surf, mirrored)
             for k in range(len(t_mid)):
                 p0, p1 = le_t[k], le_t[k + 1]

@@ -234,7 +234,7 @@ class LowFidelityModel(eqx.Module):
         r = self.aircraft.reference
         scale = jnp.array([r.area, r.area, r.area, r.area * r.span, r.area * r.chord,
                            r.area * r.span])
-        raw = jnp.concatenate([f_wind[jnp.array([0, 1, 2])], m_body])
+        raw = jnp.concatenate([f_wind, m_body])
         q = 0.5 * rho * op.speed**2
         q_safe = jnp.where(q > 0.0, q, 1.0)
         coeffs = jnp.where(q > 0.0, raw / (q_safe * scale), jnp.nan)
