@@ -100,8 +100,13 @@ def main():
     f = paper_function(model)
     x = jnp.array([15.0, 4.0, 7000.0, 6500.0, 45.0, 50.0, 3.0, 3000.0])
     value = jax.jit(f)
-    value_jac = jax.jit(lambda z: (f(z), jax.jacfwd(f)(z)))
-    value_jrev = jax.jit(lambda z: (f(z), jax.jacrev(f)(z)))
+
+    def f_aux(z):  # one pass gives the value (aux) and the Jacobian
+        y = f(z)
+        return y, y
+
+    value_jac = jax.jit(jax.jacfwd(f_aux, has_aux=True))
+    value_jrev = jax.jit(jax.jacrev(f_aux, has_aux=True))
     t0 = time.perf_counter()
     block(value(x))
     t_compile_v = time.perf_counter() - t0
@@ -119,7 +124,7 @@ def main():
     rows.append(("one point: value + Jacobian (rev)", f"{t_r * 1e3:.3f} ms", "target <= 2 ms"))
     xb = x + jnp.linspace(-1, 1, 1000)[:, None] * jnp.array([10, 4, 2000, 2000, 40, 40, 5, 2000])
     vb = jax.jit(jax.vmap(f))
-    jb = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))
+    jb = jax.jit(jax.vmap(jax.jacfwd(f_aux, has_aux=True)))
     block(vb(xb))
     block(jb(xb))
     t_b = timeit(lambda: block(vb(xb)), repeat=3, min_time=0.0)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "Body",
     "AircraftFileError",
     "Air",
     "Reference",
@@ -137,6 +138,18 @@ class Rotor:
         return self.tilt_axis is not None
 
 
+@dataclass(frozen=True)
+class Body:
+    """A slender body (fuselage, boom, nacelle) for parasite drag; the low-fidelity model ignores
+    bodies, the reference model (``vtol_aero.reference``) adds their drag."""
+
+    name: str
+    center: np.ndarray  # (3,) m
+    axis: np.ndarray  # (3,) unit vector along the body
+    length: float  # m
+    diameter: float  # m (maximum)
+
+
 @dataclass(frozen=True, eq=False)  # hashed by identity: JAX treats it as static
 class Aircraft:
     name: str
@@ -147,6 +160,7 @@ class Aircraft:
     air: Air
     surfaces: tuple[Surface, ...]
     rotors: tuple[Rotor, ...]
+    bodies: tuple[Body, ...] = ()
     extra: dict = field(default_factory=dict, compare=False)
 
     @property
@@ -498,19 +512,34 @@ def _parse_rotor(t: dict, ctx: _Ctx) -> Rotor:
     )
 
 
+def _parse_body(t: dict, ctx: _Ctx) -> Body:
+    _check_keys(t, ctx, {"name", "center", "length", "diameter"}, {"axis"})
+    length = _number(t, "length", ctx, positive=True, unit=" [m]")
+    diameter = _number(t, "diameter", ctx, positive=True, unit=" [m]")
+    if diameter > length:
+        raise ctx.fail("diameter", diameter, f"at most the length ({length:g} m)",
+                       "describe a slender body (length >= diameter)")
+    return Body(name=_string(t, "name", ctx), center=_vector(t, "center", ctx),
+                axis=_vector(t, "axis", ctx, unit=True, default=[1.0, 0.0, 0.0]),
+                length=length, diameter=diameter)
+
+
 def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Aircraft:
     """Validate a TOML document already read into a dict and return the :class:`Aircraft`."""
     ctx = _Ctx(source)
-    _check_keys(data, ctx, {"reference", "mass"}, {"name", "air", "surface", "rotor"})
+    _check_keys(data, ctx, {"reference", "mass"}, {"name", "air", "surface", "rotor", "body"})
     surfaces = tuple(_parse_surface(s, _Ctx(source, f"surface[{i}]"))
                      for i, s in enumerate(data.get("surface", [])))
     rotors = tuple(_parse_rotor(r, _Ctx(source, f"rotor[{i}]"))
                    for i, r in enumerate(data.get("rotor", [])))
+    bodies = tuple(_parse_body(b, _Ctx(source, f"body[{i}]"))
+                   for i, b in enumerate(data.get("body", [])))
     if not surfaces and not rotors:
         raise AircraftFileError(f"{source}: no [[surface]] and no [[rotor]]. Fix: describe at "
                                 "least one lifting surface or one rotor.")
     for kind, names in (("surface", [s.name for s in surfaces]),
-                        ("rotor", [r.name for r in rotors])):
+                        ("rotor", [r.name for r in rotors]),
+                        ("body", [b.name for b in bodies])):
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise AircraftFileError(f"{source}: {kind} name '{sorted(dup)[0]}' is used twice. "
@@ -532,6 +561,7 @@ def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Ai
         air=_parse_air(data.get("air", {}), ctx.sub("air")),
         surfaces=surfaces,
         rotors=rotors,
+        bodies=bodies,
     )
 
 

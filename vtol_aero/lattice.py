@@ -28,6 +28,7 @@ class LatticeGeometry:
     theta0: np.ndarray  # (N,) incidence + twist - camber slope [rad]
     control_gain: np.ndarray  # (N, C) d theta / d deflection (0, +1, or mirror_sign)
     strip: np.ndarray  # (N,) strip index of each panel
+    panel_weight: np.ndarray  # (N,) the panel's fraction of its strip's chord (sums to 1)
     strip_chord: np.ndarray  # (S,)
     strip_width: np.ndarray  # (S,) length of the strip's leading-edge segment
     strip_center: np.ndarray  # (S, 3) quarter-chord point at mid-strip
@@ -99,7 +100,7 @@ def _half(surface: Surface, mirror: bool):
 def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:
     controls = aircraft.control_names
     out: dict[str, list] = {k: [] for k in (
-        "a", "b", "cp", "n0", "sd", "th", "gain", "strip", "corners")}
+        "a", "b", "cp", "n0", "sd", "th", "gain", "strip", "corners", "weight")}
     strips: dict[str, list] = {k: [] for k in (
         "chord", "width", "center", "normal", "cd0", "cd2", "clmax", "surf")}
     x_hat = np.array([1.0, 0.0, 0.0])
@@ -141,6 +142,7 @@ def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:
                     out["th"].append(tw_mid[k] - np.arctan(slope[i]))
                     out["gain"].append(gain)
                     out["strip"].append(n_strip)
+                    out["weight"].append(xb - xa)
                     out["corners"].append([p0 + x_hat * c0 * xa, p1 + x_hat * c1 * xa,
                                            p1 + x_hat * c1 * xb, p0 + x_hat * c0 * xb])
                 strips["chord"].append(cmid)
@@ -158,7 +160,7 @@ def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:
         cp=arr(out["cp"]).reshape(-1, 3), normal0=arr(out["n0"]).reshape(-1, 3),
         span_dir=arr(out["sd"]).reshape(-1, 3), theta0=arr(out["th"]),
         control_gain=arr(out["gain"]).reshape(len(out["a"]), len(controls)),
-        strip=np.asarray(out["strip"], dtype=np.int32),
+        strip=np.asarray(out["strip"], dtype=np.int32), panel_weight=arr(out["weight"]),
         strip_chord=arr(strips["chord"]), strip_width=arr(strips["width"]),
         strip_center=arr(strips["center"]).reshape(-1, 3),
         strip_normal=arr(strips["normal"]).reshape(-1, 3),

@@ -196,15 +196,16 @@ class LowFidelityModel(eqx.Module):
         cl_ratio = jnp.asarray(0.0)
         if self.vlm is not None:
             vl = self.vlm
-            n_p = vl.cp.shape[0]
-            pts = jnp.concatenate([vl.cp, vl.mid, vl.strip_center])
-            v_on = jnp.broadcast_to(u_inf, pts.shape)
+            # the slipstream is sampled once per panel, at its centroid, and serves both the
+            # control point and the bound leg; a strip's onset velocity is its chord-weighted mean
+            v_on = jnp.broadcast_to(u_inf, vl.center.shape)
             if self.n_rotors:
                 v_axial = -axes @ u_inf
-                v_slip = jax.vmap(slipstream_velocity, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
-                    pts, self.hub, axes, self.radius, v_axial, rotors.va, rotors.vt, self.spin)
-                v_on = v_on + jnp.sum(v_slip, axis=0)
-            v_cp, v_mid, v_strip = v_on[:n_p], v_on[n_p:2 * n_p], v_on[2 * n_p:]
+                v_on = v_on + slipstream_velocity(vl.center, self.hub, axes, self.radius, v_axial,
+                                                  rotors.va, rotors.vt, self.spin)
+            v_cp = v_mid = v_on
+            v_strip = jax.ops.segment_sum(vl.panel_weight[:, None] * v_on, vl.strip,
+                                          num_segments=vl.n_strips)
             theta = vl.theta0 + vl.control_gain @ op.deflection
             gamma = solve_circulation(vl, v_cp, theta)
             f_panel, _ = panel_forces(vl, gamma, v_mid, rho)

@@ -71,6 +71,8 @@ class VortexLattice(eqx.Module):
     theta0: jax.Array  # (N,)
     control_gain: jax.Array  # (N, C)
     strip: jax.Array  # (N,) int
+    center: jax.Array  # (N, 3) panel centroids (where the slipstream is sampled)
+    panel_weight: jax.Array  # (N,) chord fraction of each panel within its strip
     strip_chord: jax.Array  # (S,)
     strip_width: jax.Array  # (S,)
     strip_center: jax.Array  # (S, 3)
@@ -106,6 +108,7 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
     return VortexLattice(
         a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(geom.span_dir), theta0=j(geom.theta0),
         control_gain=j(geom.control_gain), strip=j(geom.strip),
+        center=j(geom.corners.mean(axis=1)), panel_weight=j(geom.panel_weight),
         strip_chord=j(geom.strip_chord), strip_width=j(geom.strip_width),
         strip_center=j(geom.strip_center), strip_normal=j(geom.strip_normal),
         strip_cd0=j(geom.strip_cd0), strip_cd2=j(geom.strip_cd2),
