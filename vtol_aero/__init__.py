@@ -8,6 +8,10 @@ Table of contents of the public API:
   :class:`RotorState`
 - :class:`OperatingPoint`, :class:`Loads`, :data:`COEFFICIENTS`, :class:`InputError`
 - :mod:`vtol_aero.paper`: the paper's 7 (+ hover RPM) input interface on the default aircraft
+- :class:`ReferenceModel`: the higher-fidelity stand-in for the paper's CHARM data
+- :mod:`vtol_aero.data`: the dataset CSV format, validation, Latin-hypercube generation
+- :mod:`vtol_aero.surrogates` (low-fidelity, ANN, PIML-A, PIML-B) and :mod:`vtol_aero.training`
+  (training through the physics, cross-validation, ensembles, save / load)
 - kernels by file: :mod:`~vtol_aero.bemt` (propeller), :mod:`~vtol_aero.lattice` (geometry),
   :mod:`~vtol_aero.vlm` (vortex lattice), :mod:`~vtol_aero.slipstream` (blown wing)
 """
@@ -25,6 +29,7 @@ from .model import (  # noqa: E402
     OperatingPoint,
     RotorState,
 )
+from .reference import ReferenceModel  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -39,4 +44,5 @@ __all__ = [
     "Loads",
     "COEFFICIENTS",
     "InputError",
+    "ReferenceModel",
 ]

@@ -25,7 +25,8 @@ import numpy as np
 
 from .aircraft import Air, Rotor
 
-__all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "solve_rotor", "section_polar"]
+__all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "solve_rotor", "section_polar",
+           "blade_element_loads"]
 
 _N_SCAN = 32  # bracket scan points per station
 _N_BISECT = 8  # bisection halvings after the scan (bracket ~ 0.1 rad / 2**8 ~ 4e-4 rad)
@@ -64,6 +65,8 @@ class RotorSolution(NamedTuple):
     va_mean: jax.Array  # area-weighted disk average [m/s]
     vt_mean: jax.Array  # area-weighted disk average [m/s]
     residual: jax.Array  # largest |residual| / (W c) over the stations (a convergence check)
+    dT: jax.Array  # thrust of each station (all blades) [N]
+    dQ: jax.Array  # torque of each station (all blades) [N m]
 
 
 def build_rotor_params(rotor: Rotor, n_stations: int = 16) -> RotorParams:
@@ -251,4 +254,32 @@ def solve_rotor(p: RotorParams, omega, v_axial, air: Air | tuple, ua=0.0, ut=0.0
         va_mean=jnp.sum(area_w * va),
         vt_mean=jnp.sum(area_w * vt),
         residual=jnp.max(jnp.abs(st["residual"]) / (st["W"] * p.chord)),
+        dT=scale**2 * dT,
+        dQ=scale**2 * dQ,
     )
+
+
+def blade_element_loads(p: RotorParams, omega, v_axial, va, vt, air: Air | tuple):
+    """Thrust and torque [N, N m] of one rotor from blade-element theory at a *given* inflow.
+
+    No iteration: the disk-averaged induced velocities ``va`` (axial, uniform over the disk) and
+    ``vt`` (swirl, distributed as a free vortex ~ 1/r with the same area-weighted mean) are
+    prescribed, and each station's loads follow from the section polar at the resulting angle.
+    This is how PIML-A turns its predicted induced velocities into rotor loads. Stopped rotors
+    scale as in :func:`solve_rotor`.
+    """
+    air = (air.density, air.viscosity, air.speed_of_sound) if isinstance(air, Air) else air
+    rho, mu, a_sound = air
+    omega_eff = _omega_floor(omega)
+    scale = omega / omega_eff
+    w = p.r * p.dr / jnp.sum(p.r * p.dr)
+    shape = (1.0 / p.r) / jnp.sum(w / p.r)  # free-vortex swirl with area-weighted mean 1
+    Wa = v_axial + va
+    Wt = omega_eff * p.r - vt * shape
+    W = jnp.sqrt(Wa**2 + Wt**2 + 1e-12)
+    phi = jnp.arctan2(Wa, Wt)
+    cl, cd = section_polar(p, p.beta - phi, rho * W * p.chord / mu, W / a_sound)
+    q_c = 0.5 * rho * W * p.chord * p.blades
+    thrust = scale**2 * jnp.sum(q_c * (cl * Wt - cd * Wa) * p.dr)
+    torque = scale**2 * jnp.sum(q_c * (cl * Wa + cd * Wt) * p.r * p.dr)
+    return thrust, torque

@@ -1,4 +1,5 @@
-"""Command line: ``vtol-aero evaluate`` and ``vtol-aero view``.
+"""Command line: ``vtol-aero evaluate``, ``view``, ``data generate|check``, ``train`` and
+``evaluate-model``.
 
 User errors (a bad aircraft file, a bad operating point) print one line and exit with status 2;
 they never print a traceback.
@@ -14,6 +15,7 @@ import sys
 import numpy as np
 
 from .aircraft import AircraftFileError
+from .data import DataError, ModelFileError
 from .model import COEFFICIENTS, InputError, LowFidelityModel
 
 EPILOG_EVALUATE = """examples:
@@ -21,6 +23,26 @@ EPILOG_EVALUATE = """examples:
   vtol-aero evaluate --speed 0 --rpm hover=4500 --json
   vtol-aero evaluate my_aircraft.toml --speed 20 --rpm star=7000 --rpm port=7000 \\
       --tilt-deg tilt=45 --json
+"""
+
+EPILOG_DATA = """examples:
+  vtol-aero data generate --samples 100 --seed 0 --out paper.csv
+  vtol-aero data generate --samples 400 --bounds rpm_hover=0:6000 --train-fraction 0.8 \
+      --workers 2 --out trim.csv
+  vtol-aero data check paper.csv
+"""
+
+EPILOG_TRAIN = """examples:
+  vtol-aero train --model piml-a --data paper --out models/piml-a
+  vtol-aero train --model ann --data my_cfd.csv --out models/ann --steps 5000 --seed 3
+  vtol-aero train --model piml-b --data paper --out models/piml-b --ensemble 3
+('paper' and 'trim' name the bundled synthetic datasets)
+"""
+
+EPILOG_EVALUATE_MODEL = """examples:
+  vtol-aero evaluate-model models/piml-a models/ann --data paper -o comparison
+  vtol-aero evaluate-model models/* --data my_cfd.csv --split all --json
+(the low-fidelity model is always scored alongside, as the baseline)
 """
 
 EPILOG_VIEW = """examples:
@@ -143,6 +165,198 @@ def cmd_view(args) -> int:
     return 0
 
 
+def _say(args, msg):
+    if not getattr(args, "quiet", False):
+        print(msg, file=sys.stderr)
+
+
+def _bounds(items):
+    from .paper import PAPER_BOUNDS
+
+    out = dict(PAPER_BOUNDS)
+    for item in items or []:
+        name, sep, rng = item.partition("=")
+        lo, sep2, hi = rng.partition(":")
+        try:
+            if not sep or not sep2:
+                raise ValueError
+            out[name] = (float(lo), float(hi))
+        except ValueError:
+            raise InputError(f"--bounds {item!r}: expected NAME=LO:HI, e.g. --bounds "
+                             "rpm_hover=0:6000") from None
+        if name not in PAPER_BOUNDS:
+            raise InputError(f"--bounds {item!r}: unknown input '{name}'; expected one of "
+                             f"{list(PAPER_BOUNDS)}.")
+    return out
+
+
+def cmd_data_generate(args) -> int:
+    from .data import generate, save_dataset
+
+    if args.samples < 2:
+        raise InputError(f"--samples {args.samples}: expected at least 2.")
+    ds = generate(args.samples, bounds=_bounds(args.bounds), seed=args.seed,
+                  aircraft=args.aircraft, workers=args.workers, progress=not args.quiet,
+                  command="vtol-aero " + " ".join(sys.argv[1:]),
+                  train_fraction=args.train_fraction)
+    save_dataset(ds, args.out)
+    _say(args, f"wrote {args.out}: {ds.header['usable']}; {ds.header['split']}")
+    return 0
+
+
+def cmd_data_check(args) -> int:
+    from .data import load_dataset
+
+    ds = load_dataset(args.file)
+    n_ok = int(np.sum(ds.status == "ok"))
+    print(f"{ds.source}: {len(ds)} rows, {n_ok} usable, outputs {', '.join(ds.output_names)}; "
+          f"train {int(np.sum((ds.split == 'train') & (ds.status == 'ok')))}, validation "
+          f"{int(np.sum((ds.split == 'validation') & (ds.status == 'ok')))}")
+    for k, v in ds.header.items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def _train_rows(ds):
+    """The rows to train on: the train split, or every usable row when no split is marked."""
+    tr = ds.part("train")
+    return tr if len(tr) else ds.usable
+
+
+def cmd_train(args) -> int:
+    from pathlib import Path
+
+    from .data import load_dataset
+    from .surrogates import SurrogateConfig
+    from .training import TrainConfig, save_model, train
+
+    ds = load_dataset(args.data)
+    outputs = tuple(args.outputs.split(",")) if args.outputs else ds.output_names
+    tr = _train_rows(ds)
+    if len(tr) < 4:
+        raise DataError(f"{ds.source}: only {len(tr)} usable training rows; expected at least 4.")
+    y = tr.columns(outputs)
+    model = LowFidelityModel(args.aircraft)
+    cfg = SurrogateConfig(kind=args.model, outputs=outputs, width=args.width, depth=args.depth,
+                          activation=args.activation)
+    members = args.ensemble
+    for k in range(members):
+        seed = args.seed + k
+        tc = TrainConfig(steps=args.steps, seed=seed, learning_rate=args.learning_rate,
+                         time_budget_s=args.time_budget)
+        sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
+        out = Path(args.out) / f"member-{k}" if members > 1 else Path(args.out)
+        save_model(sur, out, hist, extra={"data": {"source": ds.source, "rows": len(tr),
+                                                   "header": ds.header},
+                                          "seed": seed, "command": "vtol-aero " + " ".join(
+                                              sys.argv[1:])}, aircraft=model.aircraft)
+        _say(args, f"wrote {out}: {args.model}, seed {seed}, {hist.stopped}, "
+                   f"{hist.time_s:.0f} s")
+    return 0
+
+
+def _load_any(path, aircraft):
+    """A saved model folder, or a folder of member-* folders (an ensemble)."""
+    from pathlib import Path
+
+    from .training import Ensemble, load_model
+
+    p = Path(path)
+    members = sorted(p.glob("member-*"))
+    if members:
+        return Ensemble([load_model(m, aircraft) for m in members])
+    return load_model(p, aircraft)
+
+
+def cmd_evaluate_model(args) -> int:
+    from pathlib import Path
+
+    import jax
+    import jax.numpy as jnp
+
+    from .data import load_dataset
+    from .paper import _indices, paper_operating_point
+    from .plotting import plot_corrections, plot_histories, plot_rmse_bars, plot_scatter
+    from .surrogates import PimlA, PimlB
+    from .training import Ensemble
+
+    ds = load_dataset(args.data)
+    part = ds.usable if args.split == "all" else ds.part(args.split)
+    if len(part) == 0:
+        raise DataError(f"{ds.source}: no usable rows in split '{args.split}'. Fix: use --split "
+                        "all, or a dataset with a split column.")
+    models = {Path(d).name: _load_any(d, None) for d in args.models}
+    first = next(iter(models.values()))
+    outputs = (first.members[0] if isinstance(first, Ensemble) else first).output_names
+    for name, m in models.items():
+        o = (m.members[0] if isinstance(m, Ensemble) else m).output_names
+        if tuple(o) != tuple(outputs):
+            raise InputError(f"evaluate-model: {name} predicts {list(o)}, the first model "
+                             f"{list(outputs)}. Fix: compare models with the same outputs.")
+    from .surrogates import SurrogateConfig, build
+
+    base = build(SurrogateConfig(kind="lowfi", outputs=outputs), part.inputs,
+                 part.columns(outputs), model=LowFidelityModel(args.aircraft))
+    entries = {"lowfi": base, **models}
+    truth = part.columns(outputs)
+    x = jnp.asarray(part.inputs)
+    preds, table = {}, {}
+    for name, m in entries.items():
+        p = m.predict(x)[0] if isinstance(m, Ensemble) else np.asarray(jax.jit(jax.vmap(m))(x))
+        preds[name] = p
+        table[name] = np.sqrt(np.mean((p - truth) ** 2, axis=0))
+    std = truth.std(axis=0)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["model," + ",".join(outputs)] + [
+        f"{n}," + ",".join(f"{v:.6g}" for v in t) for n, t in table.items()]
+    lines.append("data_std," + ",".join(f"{v:.6g}" for v in std))
+    (out / "rmse.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    plot_rmse_bars(list(table), outputs, list(table.values()), out / "rmse.png", std=std)
+    plot_scatter(list(preds), outputs, list(preds.values()), truth, out / "scatter.png")
+    hist = {}
+    for name, d in zip(models, args.models):
+        meta = Path(d) / "model.json"
+        if meta.is_file():
+            hist[name] = json.loads(meta.read_text()).get("history")
+    plot_histories(hist, out / "convergence.png")
+    speed = part.inputs[:, 0]
+    for name, m in models.items():
+        if isinstance(m, PimlA):
+            phys = np.asarray(jax.jit(jax.vmap(m.physics_outputs))(x))
+            corr = (preds[name] - phys) / std
+            plot_corrections(speed, outputs, corr, out / f"{name}_output_corrections.png",
+                             f"{name}: output correction (after - before) / std", "correction")
+        if isinstance(m, PimlB):
+            mm = m.model
+            rs0 = jax.jit(jax.vmap(lambda xi, mm=mm: mm.propeller(
+                paper_operating_point(mm, xi))[0]))(x)
+            rs1 = jax.jit(jax.vmap(m.corrected))(x, rs0)
+
+            i_s, i_p, hover, _ = _indices(mm)
+            cols = [i_s, i_p, hover[0]]
+            dv = np.concatenate([np.asarray(rs1.va - rs0.va)[:, cols],
+                                 np.asarray(rs1.vt - rs0.vt)[:, cols]], axis=1)
+            plot_corrections(speed, ["va star", "va port", "va hover", "vt star", "vt port",
+                                     "vt hover"], dv, out / f"{name}_induced_corrections.png",
+                             f"{name}: induced-velocity correction", "m/s")
+    if args.json:
+        print(json.dumps({"rows": len(part), "split": args.split, "outputs": list(outputs),
+                          "rmse": {n: dict(zip(outputs, map(float, t)))
+                                   for n, t in table.items()},
+                          "data_std": dict(zip(outputs, map(float, std))),
+                          "folder": str(out)}, indent=2))
+    else:
+        w = max(len(n) for n in table) + 2
+        print(f"RMSE on {len(part)} {args.split} rows of {ds.source}")
+        print(f"{'model':{w}s}" + "".join(f"{o:>11s}" for o in outputs))
+        for n, t in table.items():
+            print(f"{n:{w}s}" + "".join(f"{v:11.4g}" for v in t))
+        print(f"{'data std':{w}s}" + "".join(f"{v:11.4g}" for v in std))
+        _say(args, f"wrote {out}/rmse.csv and figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vtol-aero", description="Tilt-rotor eVTOL aerodynamics: low-fidelity physics "
@@ -159,6 +373,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="geometry.png", help="PNG file to write")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("data", help="generate or check a dataset")
+    dsub = p.add_subparsers(dest="data_command", required=True)
+    q = dsub.add_parser("generate", help="Latin-hypercube samples of the reference model",
+                        epilog=EPILOG_DATA, formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    q.add_argument("--samples", type=int, default=100, help="rows to draw (default 100)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--bounds", action="append", metavar="NAME=LO:HI",
+                   help="override one input's range (default: the paper's box)")
+    q.add_argument("--workers", type=int, default=1, help="parallel processes")
+    q.add_argument("--train-fraction", type=float, default=None,
+                   help="label every usable row, this fraction as train (default: 70 / 17)")
+    q.add_argument("--out", required=True, help="CSV file to write")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=cmd_data_generate)
+    q = dsub.add_parser("check", help="validate a dataset CSV and summarise it",
+                        epilog=EPILOG_DATA, formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("file", help="dataset CSV, or 'paper' / 'trim'")
+    q.set_defaults(func=cmd_data_check)
+
+    p = sub.add_parser("train", help="train a surrogate on a dataset", epilog=EPILOG_TRAIN,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", required=True, choices=["piml-a", "piml-b", "ann", "lowfi"])
+    p.add_argument("--data", required=True, help="dataset CSV, or 'paper' / 'trim'")
+    p.add_argument("--out", required=True, help="folder to write the model to")
+    p.add_argument("--aircraft", default="default", help="aircraft TOML of the physics")
+    p.add_argument("--outputs", default=None, help="comma-separated outputs (default: all)")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--learning-rate", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ensemble", type=int, default=1, help="members (seeds seed, seed+1, ...)")
+    p.add_argument("--width", type=int, default=None, help="hidden width (paper's default)")
+    p.add_argument("--depth", type=int, default=None, help="hidden layers (paper's default)")
+    p.add_argument("--activation", default="tanh")
+    p.add_argument("--time-budget", type=float, default=None, help="seconds per member")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate-model", help="score saved models (and the low-fidelity "
+                       "baseline) on a dataset", epilog=EPILOG_EVALUATE_MODEL,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("models", nargs="+", help="saved model folders")
+    p.add_argument("--data", required=True, help="dataset CSV, or 'paper' / 'trim'")
+    p.add_argument("--split", default="validation", choices=["validation", "train", "all"])
+    p.add_argument("--aircraft", default="default", help="aircraft of the low-fidelity baseline")
+    p.add_argument("-o", "--output", default="model-evaluation", help="folder for CSV + figures")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_evaluate_model)
     return parser
 
 
@@ -166,7 +430,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (AircraftFileError, InputError) as exc:
+    except (AircraftFileError, InputError, DataError, ModelFileError) as exc:
         print(f"vtol-aero: error: {exc}", file=sys.stderr)
         return 2
 

@@ -230,21 +230,28 @@ class LowFidelityModel(eqx.Module):
             force = force + jnp.sum(f_rot, axis=0)
             moment = moment + jnp.sum(m_rot, axis=0)
 
+        f_wind, m_body, coeffs, coeffs_ref = self.coefficients(op, force, moment)
+        return Loads(
+            force_wind=f_wind, moment_body=m_body, coefficients=coeffs,
+            coefficients_ref=coeffs_ref, power=jnp.sum(rotor_power),
+            force_geom=force, moment_geom=moment, airframe_force_geom=airframe_force,
+            rotor_power=rotor_power, rotors=rotors, strip_cl=strip_cl, cl_max_ratio=cl_ratio,
+        )
+
+    def coefficients(self, op: OperatingPoint, force, moment):
+        """Total force and moment (geometry axes, about the reference point) -> wind-axis forces,
+        body-axis moments, coefficients on the freestream q (NaN at V = 0) and on q_ref."""
+        drag_dir, lift_dir, side_dir = _wind_axes(op.alpha, op.beta)
         f_wind = jnp.stack([force @ lift_dir, force @ drag_dir, force @ side_dir])
         m_body = jnp.stack([-moment[0], moment[1], -moment[2]])
         r = self.aircraft.reference
         scale = jnp.array([r.area, r.area, r.area, r.area * r.span, r.area * r.chord,
                            r.area * r.span])
         raw = jnp.concatenate([f_wind, m_body])
-        q = 0.5 * rho * op.speed**2
+        q = 0.5 * self.rho * op.speed**2
         q_safe = jnp.where(q > 0.0, q, 1.0)
         coeffs = jnp.where(q > 0.0, raw / (q_safe * scale), jnp.nan)
-        return Loads(
-            force_wind=f_wind, moment_body=m_body, coefficients=coeffs,
-            coefficients_ref=raw / (self.q_ref * scale), power=jnp.sum(rotor_power),
-            force_geom=force, moment_geom=moment, airframe_force_geom=airframe_force,
-            rotor_power=rotor_power, rotors=rotors, strip_cl=strip_cl, cl_max_ratio=cl_ratio,
-        )
+        return f_wind, m_body, coeffs, raw / (self.q_ref * scale)
 
     def __call__(self, op: OperatingPoint) -> Loads:
         """Both stages for one operating point (``jax.vmap`` it for a batch)."""

@@ -13,7 +13,8 @@ from matplotlib.collections import PolyCollection  # noqa: E402
 from .model import Loads, LowFidelityModel, OperatingPoint  # noqa: E402
 from .slipstream import contraction_ratio  # noqa: E402
 
-__all__ = ["plot_aircraft"]
+__all__ = ["plot_aircraft", "plot_rmse_bars", "plot_scatter", "plot_histories",
+           "plot_corrections"]
 
 
 def _disk(hub, axis, radius, n=48):
@@ -85,6 +86,86 @@ def plot_aircraft(model: LowFidelityModel, op: OperatingPoint, loads: Loads, pat
         f"{np.degrees(float(op.alpha)):.1f} deg (slipstream tubes drawn for this point)",
         fontsize=10)
     fig.suptitle(model.aircraft.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ surrogate plots
+def plot_rmse_bars(names, outputs, table, path, std=None):
+    """Bar chart of RMSE per output (normalised by the data's spread when ``std`` is given)."""
+    table = np.asarray(table, dtype=float)
+    val = table / np.asarray(std)[None, :] if std is not None else table
+    fig, ax = plt.subplots(figsize=(1.2 * len(outputs) + 3, 3.6))
+    w = 0.8 / len(names)
+    x = np.arange(len(outputs))
+    for i, n in enumerate(names):
+        ax.bar(x + (i - (len(names) - 1) / 2) * w, val[i], w, label=n)
+    ax.set_xticks(x, outputs)
+    ax.set_ylabel("RMSE / std of data" if std is not None else "RMSE")
+    ax.set_title("validation error per output")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_scatter(names, outputs, preds, truth, path):
+    """Predicted against true, one panel per output, one colour per model."""
+    n = len(outputs)
+    cols = min(4, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
+    truth = np.asarray(truth)
+    for j, o in enumerate(outputs):
+        ax = axes[j // cols][j % cols]
+        for name, p in zip(names, preds):
+            ax.plot(truth[:, j], np.asarray(p)[:, j], ".", label=name, alpha=0.8)
+        lo, hi = truth[:, j].min(), truth[:, j].max()
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+        ax.set_title(o)
+        ax.set_xlabel("true")
+        ax.set_ylabel("predicted")
+    for k in range(n, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_histories(histories: dict, path):
+    """Training and early-stopping loss against step for each model."""
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name, h in histories.items():
+        if not h or not h.get("step"):
+            continue
+        line, = ax.semilogy(h["step"], h["train_loss"], label=f"{name} train")
+        ax.semilogy(h["step"], h["stop_loss"], "--", color=line.get_color(),
+                    label=f"{name} early-stop set")
+    ax.set_xlabel("step")
+    ax.set_ylabel("MSE (normalised outputs)")
+    ax.set_title("convergence")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_corrections(x_speed, labels, values, path, title, ylabel):
+    """A surrogate's corrections (one column per label) against airspeed."""
+    values = np.asarray(values)
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for j, lab in enumerate(labels):
+        ax.plot(x_speed, values[:, j], "o", ms=3, label=lab)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("speed [m/s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

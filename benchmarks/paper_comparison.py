@@ -1,0 +1,129 @@
+"""The paper's comparison on the bundled paper-protocol dataset; writes docs/results.md.
+
+    python benchmarks/paper_comparison.py                 # validation split, seeds, extrapolation
+    python benchmarks/paper_comparison.py --cv            # also 5-fold cross-validation x 3 seeds
+    python benchmarks/paper_comparison.py --steps 2000    # PIML training steps (default 1000)
+
+Everything is trained on the dataset's train rows only (early stopping on a slice of them) and
+scored on its validation rows, which no model sees before scoring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import vtol_aero
+from vtol_aero.data import bundled
+from vtol_aero.training import Ensemble, TrainConfig, kfold, rmse, train
+
+KINDS = ("lowfi", "ann", "piml-b", "piml-a")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=1000, help="training steps for PIML-A / PIML-B")
+    ap.add_argument("--ann-steps", type=int, default=4000)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--cv", action="store_true", help="5-fold cross-validation x seeds too")
+    ap.add_argument("--out", default="docs/results.md")
+    args = ap.parse_args()
+    t_start = time.perf_counter()
+    ds = bundled("paper")
+    outs = ds.output_names
+    tr, va = ds.part("train"), ds.part("validation")
+    model = vtol_aero.LowFidelityModel("default")
+    seeds = list(range(args.seeds))
+
+    def tc(kind, seed):
+        steps = args.ann_steps if kind == "ann" else args.steps
+        return TrainConfig(steps=steps, seed=seed, patience=max(300, steps // 4))
+
+    res, ens, times = {}, {}, {}
+    for kind in KINDS:
+        members, errs, tt = [], [], []
+        for seed in seeds if kind != "lowfi" else [0]:
+            t0 = time.perf_counter()
+            sur, _ = train(kind, tr.inputs, tr.columns(outs), model=model, tc=tc(kind, seed))
+            tt.append(time.perf_counter() - t0)
+            members.append(sur)
+            errs.append(rmse(sur, va.inputs, va.columns(outs)))
+        res[kind] = np.array(errs)
+        times[kind] = float(np.mean(tt))
+        ens[kind] = Ensemble(members)
+        print(kind, res[kind].mean(axis=0), file=sys.stderr)
+
+    # extrapolation: train on speed <= 30 m/s, test above (usable rows)
+    u = ds.usable
+    lo, hi = u.select(u.inputs[:, 0] <= 30.0), u.select(u.inputs[:, 0] > 30.0)
+    extra = {}
+    for kind in ("lowfi", "ann", "piml-a"):
+        sur, _ = train(kind, lo.inputs, lo.columns(outs), model=model, tc=tc(kind, 0))
+        extra[kind] = rmse(sur, hi.inputs, hi.columns(outs))
+
+    cv = {}
+    if args.cv:
+        for kind in KINDS:
+            cv[kind] = kfold(ds, kind, k=5, seeds=seeds if kind != "lowfi" else [0],
+                             tc=tc(kind, 0), model=model)
+
+    std = va.columns(outs).std(axis=0)
+    lines = [
+        "# Results: the paper's comparison on the bundled paper-protocol dataset", "",
+        "Regenerate: `python benchmarks/paper_comparison.py" + (" --cv" if args.cv else "")
+        + f" --steps {args.steps}`", "",
+        f"Machine: {platform.machine()}, {platform.python_version()}, vtol-aero "
+        f"{vtol_aero.__version__}; total run {time.perf_counter() - t_start:.0f} s.", "",
+        f"Data: `vtol_aero/data/paper_protocol.csv`, SYNTHETIC (the project's reference model, "
+        f"not CHARM): {ds.header.get('usable', '')}; {len(tr)} train / {len(va)} validation "
+        "rows. Coefficients on q_ref; power in W.", "",
+        f"Training: PIML-A / PIML-B {args.steps} Adam steps, ANN {args.ann_steps}, early "
+        "stopping on 15 % of the train rows, seeds " + ", ".join(map(str, seeds)) + ".", "",
+        "## RMSE on the validation rows (mean over seeds)", "",
+        "| output | validation std | " + " | ".join(KINDS) + " | best |",
+        "|---|---:|" + "---:|" * len(KINDS) + "---|",
+    ]
+    for j, o in enumerate(outs):
+        vals = [res[k][:, j].mean() for k in KINDS]
+        best = KINDS[int(np.argmin(vals))]
+        lines.append(f"| {o} | {std[j]:.4g} | " + " | ".join(f"{v:.4g}" for v in vals)
+                     + f" | {best} |")
+    lines += ["", "Spread over seeds (standard deviation of the RMSE):", "",
+              "| output | " + " | ".join(KINDS[1:]) + " |", "|---|" + "---:|" * 3]
+    for j, o in enumerate(outs):
+        lines.append(f"| {o} | " + " | ".join(f"{res[k][:, j].std():.3g}" for k in KINDS[1:])
+                     + " |")
+    lines += ["", "Ensemble of the seeds: fraction of validation values inside mean +- 2 spread:",
+              "", "| output | " + " | ".join(KINDS[1:]) + " |", "|---|" + "---:|" * 3]
+    cov = {k: ens[k].coverage(va.inputs, va.columns(outs)) for k in KINDS[1:]}
+    for j, o in enumerate(outs):
+        lines.append(f"| {o} | " + " | ".join(f"{cov[k][j]:.2f}" for k in KINDS[1:]) + " |")
+    lines += ["", "Mean training time per model: " + ", ".join(
+        f"{k} {times[k]:.0f} s" for k in KINDS[1:]) + " (2-core CPU, including compilation).",
+        "", f"## Extrapolation: trained on speed <= 30 m/s ({len(lo)} rows), tested above "
+        f"({len(hi)} rows)", "", "| output | lowfi | ann | piml-a | piml-a / ann |",
+        "|---|---:|---:|---:|---:|"]
+    for j, o in enumerate(outs):
+        lines.append(f"| {o} | {extra['lowfi'][j]:.4g} | {extra['ann'][j]:.4g} | "
+                     f"{extra['piml-a'][j]:.4g} | {extra['piml-a'][j] / extra['ann'][j]:.2f} |")
+    if cv:
+        lines += ["", "## 5-fold cross-validation x seeds: RMSE mean (spread)", "",
+                  "| output | " + " | ".join(KINDS) + " |", "|---|" + "---:|" * len(KINDS)]
+        for j, o in enumerate(outs):
+            lines.append(f"| {o} | " + " | ".join(
+                f"{cv[k][..., j].mean():.4g} ({cv[k][..., j].std():.2g})" for k in KINDS) + " |")
+    else:
+        lines += ["", "## 5-fold cross-validation", "", "Not run in this report (pass `--cv`; "
+                  "about 45 trainings)."]
+    Path(args.out).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

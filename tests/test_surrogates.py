@@ -1,0 +1,129 @@
+"""Surrogates and training through the physics (issue 3, sections 3-4)."""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from vtol_aero.cli import main
+from vtol_aero.data import ModelFileError, bundled
+from vtol_aero.surrogates import SurrogateConfig, build
+from vtol_aero.training import Ensemble, TrainConfig, load_model, rmse, save_model, train
+
+SMALL = dict(width=16, depth=2, correction_width=8, correction_depth=1)
+
+
+@pytest.fixture(scope="module")
+def data():
+    ds = bundled("paper")
+    tr = ds.part("train")
+    return tr.inputs[:24], tr.columns(("CL", "Cm", "power"))[:24]
+
+
+def _loss(sur, x, y):
+    pred = jax.vmap(sur)(x)
+    return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2)
+
+
+@pytest.mark.parametrize("kind", ["ann", "piml-a", "piml-b"])
+def test_gradient_through_the_physics_matches_finite_differences(default_model, data, kind):
+    x, y = data
+    cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
+    sur = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(1))
+    params, static = eqx.partition(sur, sur.trainable())
+    leaves, treedef = jax.tree.flatten(params)
+    rng = np.random.default_rng(0)
+    direction = jax.tree.unflatten(treedef, [jnp.asarray(rng.normal(size=np.shape(p)))
+                                             for p in leaves])
+
+    def f(eps):  # loss along a random direction in parameter space
+        p = jax.tree.map(lambda a, d: a + eps * d, params, direction)
+        return _loss(eqx.combine(p, static), jnp.asarray(x[:4]), jnp.asarray(y[:4]))
+
+    check_grads(f, (0.0,), order=1, modes=["fwd", "rev"], eps=1e-5, atol=1e-5, rtol=1e-4)
+
+
+# PIML-B can move only what the induced velocities reach (the blown wing; not the solver's power),
+# so its loss falls little: the paper's finding that PIML-B stays close to the low-fidelity model
+@pytest.mark.parametrize("kind, factor", [("ann", 0.7), ("piml-b", 0.999), ("piml-a", 0.7)])
+def test_training_reduces_the_loss(default_model, data, kind, factor):
+    x, y = data
+    cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
+    tc = TrainConfig(steps=60, eval_every=5, patience=1000, pretrain_steps=200,
+                     pretrain_points=64, early_stop_fraction=0.0)
+    sur0 = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(0))
+    sur, hist = train(cfg, x, y, model=default_model, tc=tc, progress=False)
+    assert hist.train_loss[-1] < factor * hist.train_loss[0]
+    if kind == "ann":  # same initialisation: the trained net fits its training rows better
+        assert np.all(rmse(sur, x, y) < rmse(sur0, x, y))
+
+
+@pytest.mark.parametrize("kind", ["lowfi", "ann", "piml-a", "piml-b"])
+def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
+    x, y = data
+    cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
+    sur, hist = train(cfg, x, y, model=default_model, progress=False,
+                      tc=TrainConfig(steps=3, pretrain_steps=3, pretrain_points=16))
+    save_model(sur, tmp_path / kind, hist)
+    back = load_model(tmp_path / kind)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(sur)(x[:5])),
+                                  np.asarray(jax.vmap(back)(x[:5])))
+
+
+def test_bad_model_files_are_refused(tmp_path, default_model, data):
+    x, y = data
+    cfg = SurrogateConfig(kind="ann", outputs=("CL", "Cm", "power"), **SMALL)
+    sur, _ = train(cfg, x, y, model=default_model, progress=False, tc=TrainConfig(steps=2))
+    d = save_model(sur, tmp_path / "m")
+    w = (d / "weights.npz").read_bytes()
+    (d / "weights.npz").write_bytes(w[:-20] + bytes(20))
+    with pytest.raises(ModelFileError, match="do not match the hash"):
+        load_model(d)
+    d2 = save_model(sur, tmp_path / "m2", aircraft=default_model.aircraft)
+    meta = json.loads((d2 / "model.json").read_text())
+    meta["aircraft"]["sha256"] = "0" * 64
+    (d2 / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match="trained on aircraft"):
+        load_model(d2)
+    (d2 / "model.json").write_text("{not json")
+    with pytest.raises(ModelFileError, match="not valid JSON"):
+        load_model(d2)
+    with pytest.raises(ModelFileError, match="not a saved model"):
+        load_model(tmp_path / "nothing")
+
+
+def test_ensemble_spread_and_coverage(default_model, data):
+    x, y = data
+    cfg = SurrogateConfig(kind="ann", outputs=("CL", "Cm", "power"), **SMALL)
+    members = [train(cfg, x, y, model=default_model, progress=False,
+                     tc=TrainConfig(steps=40, seed=s))[0] for s in range(3)]
+    ens = Ensemble(members)
+    mu, sd = ens.predict(x)
+    assert np.all(sd > 0)
+    cov = ens.coverage(x, y)
+    assert np.all((cov >= 0) & (cov <= 1))
+
+
+@pytest.mark.slow
+def test_cli_train_and_evaluate_model(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["train", "--model", "piml-b", "--data", "paper", "--out", str(out / "piml-b"),
+                 "--steps", "5", "--width", "8", "--depth", "1", "--quiet"]) == 0
+    assert main(["train", "--model", "ann", "--data", "paper", "--out", str(out / "ann"),
+                 "--steps", "50", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate-model", str(out / "piml-b"), str(out / "ann"), "--data", "paper",
+                 "-o", str(tmp_path / "ev"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["rmse"]) == {"lowfi", "piml-b", "ann"}
+    for f in ("rmse.csv", "rmse.png", "scatter.png", "convergence.png",
+              "piml-b_induced_corrections.png"):
+        assert (tmp_path / "ev" / f).is_file()
+    # a bad dataset is a one-line user error, exit 2
+    assert main(["train", "--model", "ann", "--data", str(tmp_path / "none.csv"), "--out",
+                 str(out / "x")]) == 2
+    assert "no such file" in capsys.readouterr().err

@@ -1,0 +1,312 @@
+"""Surrogates on the paper's 8 inputs: low-fidelity, ANN, PIML-A and PIML-B (one interface).
+
+Every surrogate is an ``equinox.Module`` whose ``__call__(x)`` maps one input vector (8,) in user
+units (``vtol_aero.paper.PAPER_INPUTS``) to its outputs (k,) (``output_names``, by default
+``CL CD CY Cl Cm Cn power`` with coefficients on q_ref). It is a pure JAX function of its inputs
+and parameters: ``jax.jit``, ``jax.vmap`` and ``jax.jacfwd`` apply.
+
+* ``LowFiSurrogate``: the physics core as it is.
+* ``ANN``: a plain network (paper: 4 hidden layers of 150).
+* ``PimlA``: a transfer network maps the inputs to speed', alpha', elevator' and the disk-averaged
+  axial and tangential induced velocities of the starboard, port and (shared) hover rotors; these
+  replace the propeller solver. Rotor thrust and torque then follow from blade-element theory at
+  that inflow (``vtol_aero.bemt.blade_element_loads``: uniform axial inflow, free-vortex swirl,
+  the blade's own section polar, no iteration; within about 2 % of the solver when fed the
+  solver's own averages), the airframe stage runs on them, and output-correction layers adjust
+  its outputs (paper: 6 hidden layers of 200).
+* ``PimlB``: the propeller solver stays; a network corrects its induced velocities before the
+  airframe stage; no output correction.
+
+Networks see inputs normalised with the training data's mean and spread; their outputs are
+scaled so that an untrained (zero) output means "no change" and one unit is one training-data
+standard deviation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .bemt import blade_element_loads
+from .model import COEFFICIENTS, LowFidelityModel, OperatingPoint, RotorState
+from .paper import OUTPUTS, PAPER_INPUTS, _indices, paper_operating_point
+
+__all__ = ["SurrogateConfig", "Surrogate", "LowFiSurrogate", "ANN", "PimlA", "PimlB", "build",
+           "KINDS", "Normaliser"]
+
+KINDS = ("lowfi", "ann", "piml-a", "piml-b")
+ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu, "gelu": jax.nn.gelu,
+               "softplus": jax.nn.softplus, "silu": jax.nn.silu}
+TRANSFER = ("speed", "alpha", "elevator", "va_star", "vt_star", "va_port", "vt_port", "va_hover",
+            "vt_hover")
+
+
+@dataclass(frozen=True)
+class SurrogateConfig:
+    """Architecture; the defaults are the paper's."""
+
+    kind: str = "piml-a"
+    outputs: tuple[str, ...] = OUTPUTS
+    width: int | None = None  # paper: 200 for PIML, 150 for the ANN
+    depth: int | None = None  # hidden layers; paper: 6 for PIML, 4 for the ANN
+    activation: str = "tanh"
+    correction_width: int = 64  # PIML-A's output-correction layers
+    correction_depth: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def resolved(self) -> SurrogateConfig:
+        from .model import InputError
+
+        if self.kind not in KINDS:
+            raise InputError(f"surrogate kind {self.kind!r}: expected one of {list(KINDS)}.")
+        if self.activation not in ACTIVATIONS:
+            raise InputError(f"activation {self.activation!r}: expected one of "
+                             f"{list(ACTIVATIONS)}.")
+        bad = [o for o in self.outputs if o not in OUTPUTS]
+        if bad or not self.outputs:
+            raise InputError(f"outputs {list(self.outputs)}: expected a non-empty subset of "
+                             f"{list(OUTPUTS)}.")
+        ann = self.kind == "ann"
+        return SurrogateConfig(
+            kind=self.kind, outputs=tuple(self.outputs),
+            width=self.width or (150 if ann else 200), depth=self.depth or (4 if ann else 6),
+            activation=self.activation, correction_width=self.correction_width,
+            correction_depth=self.correction_depth, extra=dict(self.extra))
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "outputs": list(self.outputs), "width": self.width,
+                "depth": self.depth, "activation": self.activation,
+                "correction_width": self.correction_width,
+                "correction_depth": self.correction_depth}
+
+
+class Normaliser(eqx.Module):
+    mean: jax.Array
+    std: jax.Array
+
+    @staticmethod
+    def fit(x, floor: float = 1e-8) -> Normaliser:
+        x = np.asarray(x, dtype=float)
+        std = x.std(axis=0)
+        # a constant column (hover RPM fixed at 5000 in the paper's data) maps to 0
+        return Normaliser(jnp.asarray(x.mean(axis=0)), jnp.asarray(np.where(std > floor, std,
+                                                                             1.0)))
+
+    def __call__(self, x):
+        return (x - self.mean) / self.std
+
+    def inverse(self, z):
+        return self.mean + self.std * z
+
+
+def _mlp(n_in, n_out, width, depth, activation, key, zero_last=False):
+    net = eqx.nn.MLP(n_in, n_out, width, depth, activation=ACTIVATIONS[activation], key=key)
+    if zero_last:  # starts as "no correction"
+        last = net.layers[-1]
+        net = eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), net,
+                          (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)))
+    return net
+
+
+def _outputs(loads, power, names):
+    idx = [COEFFICIENTS.index(o) if o != "power" else -1 for o in names]
+    return jnp.stack([power if i < 0 else loads.coefficients_ref[i] for i in idx])
+
+
+class Surrogate(eqx.Module):
+    """Common fields: input and output normalisation (from training data only)."""
+
+    x_norm: Normaliser
+    y_norm: Normaliser
+    config: SurrogateConfig = eqx.field(static=True)
+
+    @property
+    def kind(self) -> str:
+        return self.config.kind
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return self.config.outputs
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return PAPER_INPUTS
+
+    def physics(self):
+        return None
+
+    def trainable(self):
+        """The pytree of parameters that training updates (a filter over this module)."""
+        return jax.tree.map(lambda _: False, self)
+
+    def batch(self, x):
+        return jax.vmap(self)(jnp.asarray(x, dtype=float))
+
+
+class LowFiSurrogate(Surrogate):
+    model: LowFidelityModel
+
+    def __call__(self, x):
+        op = paper_operating_point(self.model, x)
+        loads = self.model(op)
+        return _outputs(loads, loads.power, self.output_names)
+
+    def physics(self):
+        return self.model
+
+
+class ANN(Surrogate):
+    net: eqx.nn.MLP
+
+    def __call__(self, x):
+        return self.y_norm.inverse(self.net(self.x_norm(x)))
+
+    def trainable(self):
+        f = jax.tree.map(lambda _: False, self)
+        return eqx.tree_at(lambda m: m.net, f, replace=jax.tree.map(eqx.is_array, self.net))
+
+
+class _Physics(Surrogate):
+    model: LowFidelityModel
+    t_norm: Normaliser  # scale of the transfer / correction outputs
+
+    def physics(self):
+        return self.model
+
+    def _groups(self):
+        i_s, i_p, hover, i_e = _indices(self.model)
+        n_r = self.model.n_rotors
+        sel = np.zeros((3, n_r))
+        sel[0, i_s] = 1.0
+        sel[1, i_p] = 1.0
+        sel[2, hover] = 1.0
+        return jnp.asarray(sel), i_e  # (group, rotor) one-hot map
+
+
+class PimlA(_Physics):
+    transfer: eqx.nn.MLP
+    correction: eqx.nn.MLP
+
+    def transfer_values(self, x):
+        """The transfer parameters (9,) in physical units [m/s, rad, rad, m/s x 6]."""
+        op = paper_operating_point(self.model, x)
+        sel, i_e = self._groups()
+        base = jnp.concatenate([jnp.stack([op.speed, op.alpha, op.deflection[i_e]]),
+                                jnp.zeros(6)])
+        return base + self.t_norm.inverse(self.transfer(self.x_norm(x)))
+
+    def physics_outputs(self, x):
+        """Outputs of the physics on the transfer parameters, before output correction."""
+        m = self.model
+        op = paper_operating_point(m, x)
+        t = self.transfer_values(x)
+        sel, i_e = self._groups()
+        speed = jnp.sqrt(t[0] ** 2 + 1e-6)  # speed' >= 0, smooth
+        op2 = OperatingPoint(speed, t[1], op.beta, op.omega, op.tilt,
+                             op.deflection.at[i_e].set(t[2]))
+        va = jnp.array([t[3], t[5], t[7]]) @ sel
+        vt = jnp.array([t[4], t[6], t[8]]) @ sel
+        # blade-element theory at the predicted inflow (no solver iteration)
+        axes = m.rotor_axes(op2.tilt)
+        v_ax = -axes @ m.freestream(op2)
+        thrust, torque = jax.vmap(blade_element_loads, in_axes=(0, 0, 0, 0, 0, None))(
+            m.rotor_params, op.omega, v_ax, va, vt, m.air)
+        spinning = op.omega / (op.omega + 1.0)  # a stopped rotor leaves no slipstream
+        loads = m.airframe(op2, RotorState(thrust, torque, va * spinning, vt * spinning))
+        return _outputs(loads, loads.power, self.output_names)
+
+    def __call__(self, x):
+        y = self.physics_outputs(x)
+        z = self.y_norm(y)
+        return self.y_norm.inverse(z + self.correction(jnp.concatenate([self.x_norm(x), z])))
+
+    def trainable(self):
+        f = jax.tree.map(lambda _: False, self)
+        return eqx.tree_at(lambda m: (m.transfer, m.correction), f,
+                           replace=(jax.tree.map(eqx.is_array, self.transfer),
+                                    jax.tree.map(eqx.is_array, self.correction)))
+
+
+class PimlB(_Physics):
+    net: eqx.nn.MLP
+
+    def rotor_state(self, x):
+        """The propeller solver's RotorState with the network's induced-velocity correction."""
+        m = self.model
+        op = paper_operating_point(m, x)
+        rs, _ = m.propeller(op)
+        return self.corrected(x, rs)
+
+    def corrected(self, x, rs: RotorState) -> RotorState:
+        sel, _ = self._groups()
+        d = self.t_norm.inverse(self.net(self.x_norm(x)))  # (6,) va, vt per group
+        return rs._replace(va=rs.va + jnp.array([d[0], d[2], d[4]]) @ sel,
+                           vt=rs.vt + jnp.array([d[1], d[3], d[5]]) @ sel)
+
+    def from_rotors(self, x, rs: RotorState):
+        """Outputs given the propeller solver's (uncorrected) state: lets training precompute
+        the solver, which does not depend on the parameters."""
+        m = self.model
+        op = paper_operating_point(m, x)
+        loads = m.airframe(op, self.corrected(x, rs))
+        return _outputs(loads, loads.power, self.output_names)
+
+    def __call__(self, x):
+        m = self.model
+        rs, _ = m.propeller(paper_operating_point(m, x))
+        return self.from_rotors(x, rs)
+
+    def trainable(self):
+        f = jax.tree.map(lambda _: False, self)
+        return eqx.tree_at(lambda m: m.net, f, replace=jax.tree.map(eqx.is_array, self.net))
+
+
+def _propeller_stats(model: LowFidelityModel, x):
+    """Mean and spread of the solver's (va, vt) per rotor group over inputs x (m, 8)."""
+    i_s, i_p, hover, _ = _indices(model)
+
+    @jax.jit
+    def rs(xi):
+        r, _ = model.propeller(paper_operating_point(model, xi))
+        return jnp.stack([r.va[i_s], r.vt[i_s], r.va[i_p], r.vt[i_p], r.va[hover[0]],
+                          r.vt[hover[0]]])
+
+    v = np.asarray(jax.vmap(rs)(jnp.asarray(x)))
+    return v
+
+
+def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | None = None,
+          key=None, induced_spread=None) -> Surrogate:
+    """An untrained surrogate with normalisation fitted to the training data (x (m, 8), y (m, k)).
+
+    ``induced_spread`` (6,) [m/s] skips measuring the solver's induced-velocity spread over the
+    training inputs (used when loading, where the saved scales replace it)."""
+    cfg = config.resolved()
+    model = model or LowFidelityModel("default")
+    key = jax.random.PRNGKey(0) if key is None else key
+    x_train = np.asarray(x_train, dtype=float)
+    xn = Normaliser.fit(x_train)
+    yn = Normaliser.fit(y_train)
+    n_out = len(cfg.outputs)
+    k1, k2 = jax.random.split(key)
+    if cfg.kind == "lowfi":
+        return LowFiSurrogate(xn, yn, cfg, model)
+    if cfg.kind == "ann":
+        return ANN(xn, yn, cfg, _mlp(8, n_out, cfg.width, cfg.depth, cfg.activation, k1))
+    if induced_spread is None:
+        induced_spread = _propeller_stats(model, x_train).std(axis=0)
+    spread = np.maximum(np.asarray(induced_spread, dtype=float), 0.5)  # m/s
+    if cfg.kind == "piml-b":
+        tn = Normaliser(jnp.zeros(6), jnp.asarray(spread))
+        return PimlB(xn, yn, cfg, model, tn,
+                     _mlp(8, 6, cfg.width, cfg.depth, cfg.activation, k1, zero_last=True))
+    scale = np.concatenate([[2.0, np.radians(2.0), np.radians(2.0)], spread])
+    tn = Normaliser(jnp.zeros(9), jnp.asarray(scale))
+    return PimlA(xn, yn, cfg, model, tn,
+                 _mlp(8, 9, cfg.width, cfg.depth, cfg.activation, k1),
+                 _mlp(8 + n_out, n_out, cfg.correction_width, cfg.correction_depth,
+                      cfg.activation, k2, zero_last=True))

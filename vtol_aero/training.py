@@ -1,0 +1,359 @@
+"""Training through the physics with optax, cross-validation, ensembles, saving and loading.
+
+Loss: mean squared error of the normalised outputs (normalisation from the training rows only).
+Full-batch Adam with a cosine learning-rate decay; early stopping on a held-out slice of the
+training rows (the validation split is never seen); the parameters of the best early-stopping
+loss are kept. PIML-A's transfer network is first fitted to the propeller solver's own induced
+velocities on ``pretrain_points`` Latin-hypercube inputs in the training box (the physics costs
+nothing to evaluate there), so training starts from the low-fidelity answer instead of from noise.
+
+Saved models are a folder with ``weights.npz`` (arrays only, loaded with ``allow_pickle=False``)
+and ``model.json`` (format version, architecture, normalisation, aircraft hash, training record);
+nothing executes on load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .aircraft import load_aircraft
+from .data import Dataset, ModelFileError
+from .model import LowFidelityModel
+from .paper import PAPER_INPUTS, paper_operating_point
+from .surrogates import (
+    KINDS,
+    Normaliser,
+    PimlA,
+    PimlB,
+    Surrogate,
+    SurrogateConfig,
+    _propeller_stats,
+    build,
+)
+
+__all__ = ["TrainConfig", "History", "train", "save_model", "load_model", "ModelFileError",
+           "Ensemble", "rmse", "kfold", "MODEL_FORMAT"]
+
+MODEL_FORMAT = 1
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 2000
+    learning_rate: float = 3e-3
+    final_learning_rate: float = 3e-5
+    patience: int = 500  # steps without early-stopping improvement before stopping
+    eval_every: int = 10
+    early_stop_fraction: float = 0.15
+    pretrain_steps: int = 1500
+    pretrain_points: int = 500
+    seed: int = 0
+    time_budget_s: float | None = None
+
+
+@dataclass
+class History:
+    step: list = field(default_factory=list)
+    train_loss: list = field(default_factory=list)
+    stop_loss: list = field(default_factory=list)
+    best_step: int = 0
+    best_stop_loss: float = float("inf")
+    stopped: str = ""
+    time_s: float = 0.0
+    pretrain_loss: float | None = None
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _loss_fn(sur: Surrogate, x, y, aux):
+    if isinstance(sur, PimlB):
+        pred = jax.vmap(sur.from_rotors)(x, aux)
+    else:
+        pred = jax.vmap(sur)(x)
+    return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2)
+
+
+def _aux(sur: Surrogate, x):
+    """What the loss needs that does not depend on the parameters (PIML-B: the solver)."""
+    if isinstance(sur, PimlB):
+        m = sur.model
+        return jax.jit(jax.vmap(lambda xi: m.propeller(paper_operating_point(m, xi))[0]))(x)
+    return None
+
+
+def _pretrain(sur: PimlA, x_box_lo, x_box_hi, tc: TrainConfig, progress: bool):
+    """Fit the transfer net to (0, 0, 0, solver va/vt) so PIML-A starts at the physics."""
+    from scipy.stats import qmc
+
+    rng_seed = tc.seed + 1000
+    u = qmc.LatinHypercube(d=8, seed=rng_seed).random(tc.pretrain_points)
+    x = jnp.asarray(x_box_lo + u * (x_box_hi - x_box_lo))
+    v = _propeller_stats(sur.model, np.asarray(x))  # (m, 6)
+    target = jnp.concatenate([jnp.zeros((x.shape[0], 3)), jnp.asarray(v)], axis=1)
+    target_z = target / sur.t_norm.std
+
+    params, static = eqx.partition(sur.transfer, eqx.is_array)
+    opt = optax.adam(optax.cosine_decay_schedule(3e-3, tc.pretrain_steps, 0.01))
+    state = opt.init(params)
+
+    @eqx.filter_jit
+    def step(params, state):
+        def loss(p):
+            net = eqx.combine(p, static)
+            return jnp.mean((jax.vmap(net)(sur.x_norm(x)) - target_z) ** 2)
+        val, g = eqx.filter_value_and_grad(loss)(params)
+        upd, state = opt.update(g, state, params)
+        return eqx.apply_updates(params, upd), state, val
+
+    from tqdm.auto import tqdm
+    val = jnp.inf
+    for _ in tqdm(range(tc.pretrain_steps), desc="PIML-A transfer warm start", leave=False,
+                  disable=not progress):
+        params, state, val = step(params, state)
+    return eqx.tree_at(lambda m: m.transfer, sur, eqx.combine(params, static)), float(val)
+
+
+def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = None,
+          tc: TrainConfig | None = None, progress: bool = True) -> tuple[Surrogate, History]:
+    """Train one surrogate on rows x (m, 8), y (m, k) (outputs in ``config.outputs`` order)."""
+    from tqdm.auto import tqdm
+
+    cfg = SurrogateConfig(kind=config) if isinstance(config, str) else config
+    cfg = cfg.resolved()
+    tc = tc or TrainConfig()
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 8 or y.shape != (x.shape[0], len(cfg.outputs)):
+        raise ValueError(f"train: x has shape {x.shape} and y {y.shape}; expected (m, 8) and "
+                         f"(m, {len(cfg.outputs)}) for outputs {list(cfg.outputs)}.")
+    rng = np.random.default_rng(tc.seed)
+    m = x.shape[0]
+    n_stop = max(1, int(round(tc.early_stop_fraction * m))) if m >= 8 else 0
+    perm = rng.permutation(m)
+    i_stop, i_fit = perm[:n_stop], perm[n_stop:]
+    key = jax.random.PRNGKey(tc.seed)
+    sur = build(cfg, x[i_fit], y[i_fit], model=model, key=key)
+    hist = History()
+    t0 = time.perf_counter()
+    if cfg.kind == "lowfi":
+        hist.stopped = "no parameters"
+        return sur, hist
+    if isinstance(sur, PimlA) and tc.pretrain_steps > 0:
+        sur, hist.pretrain_loss = _pretrain(sur, x.min(axis=0), x.max(axis=0), tc, progress)
+
+    xf, yf = jnp.asarray(x[i_fit]), jnp.asarray(y[i_fit])
+    xs, ys = jnp.asarray(x[i_stop]), jnp.asarray(y[i_stop])
+    aux_f, aux_s = _aux(sur, xf), (_aux(sur, xs) if n_stop else None)
+    params, static = eqx.partition(sur, sur.trainable())
+    sched = optax.cosine_decay_schedule(tc.learning_rate, tc.steps,
+                                        tc.final_learning_rate / tc.learning_rate)
+    opt = optax.adam(sched)
+    state = opt.init(params)
+
+    @eqx.filter_jit
+    def step(params, state):
+        def loss(p):
+            return _loss_fn(eqx.combine(p, static), xf, yf, aux_f)
+        val, g = eqx.filter_value_and_grad(loss)(params)
+        upd, state = opt.update(g, state, params)
+        return eqx.apply_updates(params, upd), state, val
+
+    @eqx.filter_jit
+    def stop_loss(params):
+        return _loss_fn(eqx.combine(params, static), xs, ys, aux_s)
+
+    best = params
+    since = 0
+    bar = tqdm(range(tc.steps), desc=f"train {cfg.kind}", disable=not progress)
+    for it in bar:
+        params, state, val = step(params, state)
+        if it % tc.eval_every == 0 or it == tc.steps - 1:
+            sl = float(stop_loss(params)) if n_stop else float(val)
+            hist.step.append(it)
+            hist.train_loss.append(float(val))
+            hist.stop_loss.append(sl)
+            if sl < hist.best_stop_loss:
+                hist.best_stop_loss, hist.best_step, best = sl, it, params
+                since = 0
+            else:
+                since += tc.eval_every
+            bar.set_postfix(loss=f"{float(val):.3g}", stop=f"{sl:.3g}")
+            if since >= tc.patience:
+                hist.stopped = f"early stop at step {it} (best {hist.best_step})"
+                break
+            if tc.time_budget_s and time.perf_counter() - t0 > tc.time_budget_s:
+                hist.stopped = f"time budget {tc.time_budget_s:g} s at step {it}"
+                break
+    bar.close()
+    hist.stopped = hist.stopped or f"all {tc.steps} steps (best {hist.best_step})"
+    hist.time_s = time.perf_counter() - t0
+    return eqx.combine(best, static), hist
+
+
+def rmse(sur: Surrogate, x, y) -> np.ndarray:
+    """Root-mean-square error per output on rows x, y."""
+    pred = np.asarray(jax.jit(jax.vmap(sur))(jnp.asarray(x, dtype=float)))
+    return np.sqrt(np.mean((pred - np.asarray(y)) ** 2, axis=0))
+
+
+class Ensemble:
+    """Several surrogates of one kind trained from different seeds: mean and spread."""
+
+    def __init__(self, members: list[Surrogate]):
+        if not members:
+            raise ValueError("Ensemble: no members.")
+        self.members = members
+        self._f = [jax.jit(jax.vmap(m)) for m in members]
+
+    def predict(self, x):
+        p = np.stack([np.asarray(f(jnp.asarray(x, dtype=float))) for f in self._f])
+        return p.mean(axis=0), p.std(axis=0, ddof=1) if len(self.members) > 1 else 0 * p[0]
+
+    def coverage(self, x, y, k: float = 2.0) -> np.ndarray:
+        """Fraction of rows per output whose true value lies within mean +- k spread."""
+        mu, sd = self.predict(x)
+        return np.mean(np.abs(np.asarray(y) - mu) <= k * sd, axis=0)
+
+
+def kfold(ds: Dataset, kind: str, k: int = 5, seeds=(0, 1, 2), outputs=None, tc=None,
+          model=None, progress=True) -> np.ndarray:
+    """RMSE per output over k folds of the usable rows x seeds: array (len(seeds), k, n_out)."""
+    usable = ds.usable
+    outputs = tuple(outputs or usable.output_names)
+    x, y = usable.inputs, usable.columns(outputs)
+    out = np.zeros((len(seeds), k, len(outputs)))
+    for si, seed in enumerate(seeds):
+        folds = np.array_split(np.random.default_rng(seed).permutation(len(x)), k)
+        for fi, test in enumerate(folds):
+            fit = np.setdiff1d(np.arange(len(x)), test)
+            base = tc or TrainConfig()
+            tcs = TrainConfig(**{**asdict(base), "seed": seed})
+            sur, _ = train(SurrogateConfig(kind=kind, outputs=outputs), x[fit], y[fit],
+                           model=model, tc=tcs, progress=progress)
+            out[si, fi] = rmse(sur, x[test], y[test])
+    return out
+
+
+# ------------------------------------------------------------------------------ save / load
+def _leaves(sur: Surrogate):
+    params = eqx.filter(sur, sur.trainable())
+    norms = (sur.x_norm, sur.y_norm) + ((sur.t_norm,) if hasattr(sur, "t_norm") else ())
+    flat = {}
+    for path, leaf in jax.tree_util.tree_leaves_with_path(params):
+        if leaf is not None:
+            flat["param" + jax.tree_util.keystr(path)] = np.asarray(leaf)
+    for name, n in zip(("x_norm", "y_norm", "t_norm"), norms):
+        flat[f"{name}.mean"] = np.asarray(n.mean)
+        flat[f"{name}.std"] = np.asarray(n.std)
+    return flat
+
+
+def save_model(sur: Surrogate, folder: str | Path, history: History | None = None,
+               extra: dict | None = None, aircraft=None) -> Path:
+    """Save to ``folder`` (weights.npz + model.json [+ history.csv]); returns the folder.
+
+    ``aircraft`` (default: the physics model's) is recorded by hash so the model cannot be loaded
+    against another aircraft; a pure ANN records it too when given."""
+    from . import __version__
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    flat = _leaves(sur)
+    np.savez(folder / "weights.npz", **flat)
+    digest = hashlib.sha256((folder / "weights.npz").read_bytes()).hexdigest()
+    ac = aircraft or (sur.physics().aircraft if sur.physics() is not None else None)
+    meta = {
+        "format": "vtol-aero surrogate", "format_version": MODEL_FORMAT,
+        "vtol_aero_version": __version__, "config": sur.config.to_json(),
+        "inputs": list(PAPER_INPUTS), "outputs": list(sur.output_names),
+        "aircraft": {"source": ac.source, "sha256": ac.sha256} if ac else None,
+        "weights_sha256": digest, "history": history.to_json() if history else None,
+        **(extra or {}),
+    }
+    (folder / "model.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
+    if history and history.step:
+        rows = ["step,train_loss,early_stop_loss"] + [
+            f"{s},{a:.6g},{b:.6g}" for s, a, b in zip(history.step, history.train_loss,
+                                                     history.stop_loss)]
+        (folder / "history.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return folder
+
+
+def load_model(folder: str | Path, aircraft=None) -> Surrogate:
+    """Load a saved surrogate. ``aircraft`` defaults to the one it was trained on (its file must
+    still hash the same); nothing in the folder is executed."""
+    folder = Path(folder)
+    meta_p, w_p = folder / "model.json", folder / "weights.npz"
+    if not meta_p.is_file() or not w_p.is_file():
+        raise ModelFileError(f"{folder}: not a saved model (needs model.json and weights.npz). "
+                             "Fix: give a folder written by 'vtol-aero train'.")
+    try:
+        meta = json.loads(meta_p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{meta_p}: not valid JSON ({exc}). Fix: retrain or restore the "
+                             "file.") from None
+    if meta.get("format") != "vtol-aero surrogate" or meta.get("format_version") != MODEL_FORMAT:
+        raise ModelFileError(f"{meta_p}: format {meta.get('format')!r} version "
+                             f"{meta.get('format_version')!r}; expected 'vtol-aero surrogate' "
+                             f"version {MODEL_FORMAT}. Fix: retrain with this vtol-aero.")
+    digest = hashlib.sha256(w_p.read_bytes()).hexdigest()
+    if digest != meta.get("weights_sha256"):
+        raise ModelFileError(f"{w_p}: the weights do not match the hash in model.json (corrupted "
+                             "or replaced). Fix: retrain, or restore both files together.")
+    c = meta["config"]
+    if c.get("kind") not in KINDS:
+        raise ModelFileError(f"{meta_p}: unknown model kind {c.get('kind')!r}.")
+    cfg = SurrogateConfig(kind=c["kind"], outputs=tuple(c["outputs"]), width=c["width"],
+                          depth=c["depth"], activation=c["activation"],
+                          correction_width=c["correction_width"],
+                          correction_depth=c["correction_depth"])
+    rec = meta.get("aircraft")
+    if aircraft is None:
+        aircraft = rec["source"] if rec else "default"
+    ac = load_aircraft(aircraft) if not hasattr(aircraft, "sha256") else aircraft
+    if rec and ac.sha256 != rec["sha256"]:
+        raise ModelFileError(f"{folder}: trained on aircraft {rec['source']} (sha256 "
+                             f"{rec['sha256'][:12]}...), but {ac.source} hashes to "
+                             f"{ac.sha256[:12]}.... Fix: load it with the aircraft file it was "
+                             "trained on, or retrain.")
+    try:
+        with np.load(w_p, allow_pickle=False) as z:
+            flat = {k: z[k] for k in z.files}
+    except (ValueError, OSError) as exc:
+        raise ModelFileError(f"{w_p}: unreadable ({exc}). Fix: retrain.") from None
+    n_out = len(cfg.outputs)
+    dummy_x = np.zeros((2, 8))
+    dummy_y = np.zeros((2, n_out))
+    model = LowFidelityModel(ac)
+    skel = build(cfg, dummy_x, dummy_y, model=model, induced_spread=np.ones(6))
+    norms = {}
+    for name in ("x_norm", "y_norm", "t_norm"):
+        if f"{name}.mean" in flat:
+            norms[name] = Normaliser(jnp.asarray(flat[f"{name}.mean"]),
+                                     jnp.asarray(flat[f"{name}.std"]))
+    for name, n in norms.items():
+        skel = eqx.tree_at(lambda s, name=name: getattr(s, name), skel, n)
+    params = eqx.filter(skel, skel.trainable())
+    paths = jax.tree_util.tree_leaves_with_path(params)
+    new = []
+    for path, leaf in paths:
+        k = "param" + jax.tree_util.keystr(path)
+        if k not in flat or flat[k].shape != np.shape(leaf):
+            raise ModelFileError(f"{w_p}: array {k} missing or of the wrong shape for a "
+                                 f"{cfg.kind} of this architecture. Fix: retrain.")
+        new.append(jnp.asarray(flat[k], dtype=jnp.float64))
+    treedef = jax.tree_util.tree_structure(params)
+    params = jax.tree_util.tree_unflatten(treedef, new)
+    _, static = eqx.partition(skel, skel.trainable())
+    return eqx.combine(params, static)
