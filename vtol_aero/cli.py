@@ -45,6 +45,20 @@ EPILOG_EVALUATE_MODEL = """examples:
 (the low-fidelity model is always scored alongside, as the baseline)
 """
 
+EPILOG_TRIM = """examples:
+  vtol-aero trim --speed 0,10,20,30,40
+  vtol-aero trim --model models/piml-a --speed 0,15,30 --json
+  vtol-aero trim my_aircraft.toml --speed 25 --gamma-deg 3 --out climb.csv
+(re-evaluate a point: vtol-aero evaluate --speed V --alpha-deg A --rpm star=.. --rpm port=..
+ --rpm hover=.. --tilt-deg star=.. --tilt-deg port=.. --deflect-deg elevator=..)
+"""
+
+EPILOG_CORRIDOR = """examples:
+  vtol-aero corridor --speeds 0:45:5 --tilts 0:110:10 -o corridor.png
+  vtol-aero corridor --model models/piml-a --speeds 0:45:1 --tilts 0:110:2 -o corridor.png
+  vtol-aero corridor --no-hover-rotors -o wingborne.png
+"""
+
 EPILOG_VIEW = """examples:
   vtol-aero view -o geometry.png
   vtol-aero view my_aircraft.toml --speed 25 --alpha-deg 4 --rpm tilt=8000 -o mine.png
@@ -227,6 +241,7 @@ def cmd_train(args) -> int:
     from pathlib import Path
 
     from .data import load_dataset
+    from .paper import PAPER_INPUTS
     from .surrogates import SurrogateConfig
     from .training import TrainConfig, save_model, train
 
@@ -246,8 +261,11 @@ def cmd_train(args) -> int:
                          time_budget_s=args.time_budget)
         sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
         out = Path(args.out) / f"member-{k}" if members > 1 else Path(args.out)
+        box = {k: [float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())]
+               for i, k in enumerate(PAPER_INPUTS)}
         save_model(sur, out, hist, extra={"data": {"source": ds.source, "rows": len(tr),
                                                    "header": ds.header},
+                                          "trusted_box": box,
                                           "seed": seed, "command": "vtol-aero " + " ".join(
                                               sys.argv[1:])}, aircraft=model.aircraft)
         _say(args, f"wrote {out}: {args.model}, seed {seed}, {hist.stopped}, "
@@ -357,6 +375,89 @@ def cmd_evaluate_model(args) -> int:
     return 0
 
 
+def _trim_model(args):
+    from trim import TrimModel
+
+    if args.model == "lowfi":
+        return TrimModel.lowfi(args.aircraft)
+    return TrimModel.load(args.model, None if args.aircraft == "default" else args.aircraft)
+
+
+def _floats(text, what):
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--{what} {text!r}: expected comma-separated numbers, e.g. "
+                         f"--{what} 0,10,20") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"--{what} {text!r}: expected finite numbers.")
+    return vals
+
+
+def _grid(text, what):
+    lo, _, rest = text.partition(":")
+    hi, _, step = rest.partition(":")
+    try:
+        lo, hi, step = float(lo), float(hi), float(step)
+        if step <= 0 or hi < lo:
+            raise ValueError
+    except ValueError:
+        raise InputError(f"--{what} {text!r}: expected LO:HI:STEP with STEP > 0, e.g. "
+                         f"--{what} 0:45:1") from None
+    return np.arange(lo, hi + 0.5 * step, step)
+
+
+def cmd_trim(args) -> int:
+    from trim import solve_trim
+
+    model = _trim_model(args)
+    gamma = math.radians(args.gamma_deg)
+    results = [solve_trim(model, v, gamma, asymmetric=args.asymmetric)
+               for v in _floats(args.speed, "speed")]
+    rows = ["speed_mps,gamma_deg,status,power_W,alpha_deg,rpm_star,rpm_port,rpm_hover,"
+            "tilt_star_deg,tilt_port_deg,elevator_deg,max_residual,message"]
+    for r in results:
+        x = r.inputs
+        res = max((abs(v) for v in r.residuals.values()), default=float("nan"))
+        rows.append(f"{r.speed:g},{r.flight_path_angle_deg:g},{r.status},{r.power_W:.6g},"
+                    f"{x[1]:.6g},{x[2]:.6g},{x[3]:.6g},{x[7]:.6g},{x[4]:.6g},{x[5]:.6g},"
+                    f"{x[6]:.6g},{res:.3g},\"{r.message}\"")
+    with open(args.out, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(rows) + "\n")
+    if args.json:
+        print(json.dumps([r.to_dict() for r in results], indent=2))
+    else:
+        print(f"{'V m/s':>6s} {'status':>20s} {'power W':>9s} {'alpha':>7s} {'rpm tilt':>9s} "
+              f"{'rpm hover':>9s} {'tilt':>6s} {'elev':>6s}")
+        for r in results:
+            x = r.inputs
+            print(f"{r.speed:6.1f} {r.status:>20s} {r.power_W:9.1f} {x[1]:7.2f} {x[2]:9.0f} "
+                  f"{x[7]:9.0f} {x[4]:6.1f} {x[6]:6.2f}")
+            if not r.ok:
+                print(f"       {r.message}")
+        _say(args, f"wrote {args.out}")
+    return 0 if all(r.ok for r in results) else 1
+
+
+def cmd_corridor(args) -> int:
+    from trim import corridor
+    from trim.plots import plot_corridor
+
+    model = _trim_model(args)
+    res = corridor(model, _grid(args.speeds, "speeds"), _grid(args.tilts, "tilts"),
+                   hover_rotors=not args.no_hover_rotors, progress=not args.quiet)
+    csv_path = args.output.rsplit(".", 1)[0] + ".csv"
+    res.to_csv(csv_path)
+    plot_corridor(res, args.output, title=f"transition corridor, {model.name} model"
+                  + (" (hover rotors stopped)" if args.no_hover_rotors else ""))
+    if not args.quiet:
+        for tilt, lo, hi in res.speed_range():
+            span = "closed" if math.isnan(lo) else f"{lo:g}-{hi:g} m/s"
+            print(f"tilt {tilt:5.1f} deg: {span}")
+        _say(args, f"wrote {args.output} and {csv_path} ({res.time_s:.0f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vtol-aero", description="Tilt-rotor eVTOL aerodynamics: low-fidelity physics "
@@ -423,6 +524,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate_model)
+
+    p = sub.add_parser("trim", help="least-power trim points (IPOPT)", epilog=EPILOG_TRIM,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--speed", default="0,10,20,30,40", help="comma-separated speeds [m/s]")
+    p.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle [deg]")
+    p.add_argument("--asymmetric", action="store_true",
+                   help="free differential tilt and RPM; also balance CY, Cl, Cn")
+    p.add_argument("--out", default="trim.csv", help="CSV file to write")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_trim)
+
+    p = sub.add_parser("corridor", help="transition corridor on a speed x tilt grid",
+                       epilog=EPILOG_CORRIDOR, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--speeds", default="0:45:5", help="LO:HI:STEP [m/s]")
+    p.add_argument("--tilts", default="0:110:10", help="LO:HI:STEP [deg]")
+    p.add_argument("--no-hover-rotors", action="store_true", help="hover rotors stopped")
+    p.add_argument("-o", "--output", default="corridor.png", help="PNG (a CSV is written beside)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_corridor)
     return parser
 
 

@@ -1,0 +1,178 @@
+"""The CasADi bridge and the trim / corridor problems (issue 4)."""
+
+import gc
+import json
+import math
+
+import casadi as ca
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vtol_aero
+from trim import TrimModel, corridor, jax_function, solve_trim
+from trim.bridge import registry_size
+from vtol_aero.cli import main
+
+G = 9.80665
+
+
+def _mlp_params(seed=0, sizes=(3, 6, 5, 2)):
+    rng = np.random.default_rng(seed)
+    return [(rng.normal(size=(b, a)) / np.sqrt(a), rng.normal(size=b) * 0.1)
+            for a, b in zip(sizes[:-1], sizes[1:])]
+
+
+def _mlp_jax(params):
+    def f(x):
+        for i, (w, b) in enumerate(params):
+            x = jnp.asarray(w) @ x + jnp.asarray(b)
+            if i < len(params) - 1:
+                x = jnp.tanh(x)
+        return x
+    return f
+
+
+def _mlp_casadi(params, x):
+    for i, (w, b) in enumerate(params):
+        x = ca.mtimes(ca.DM(w), x) + ca.DM(b)
+        if i < len(params) - 1:
+            x = ca.tanh(x)
+    return x
+
+
+def test_bridged_ann_matches_native_casadi_values_jacobian_hessian():
+    params = _mlp_params()
+    f = jax_function(_mlp_jax(params), 3)
+    x = ca.MX.sym("x", 3)
+    xs = ca.SX.sym("x", 3)
+    w = ca.DM([0.7, -1.3])
+    bridged = ca.Function("b", [x], [f(x), ca.jacobian(f(x), x), ca.hessian(ca.dot(w, f(x)), x)[0]])
+    native_y = _mlp_casadi(params, xs)
+    native = ca.Function("n", [xs], [native_y, ca.jacobian(native_y, xs),
+                                     ca.hessian(ca.dot(w, native_y), xs)[0]])
+    p = [0.3, -0.8, 1.1]
+    for a, b in zip(bridged(p), native(p)):
+        np.testing.assert_allclose(a.full(), b.full(), rtol=1e-12, atol=1e-12)
+    # and against central finite differences of the JAX function itself
+    jf = jax.jit(_mlp_jax(params))
+    h = 1e-6
+    fd = np.stack([(np.asarray(jf(jnp.array(p) + h * e)) - np.asarray(jf(jnp.array(p) - h * e)))
+                   / (2 * h) for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(bridged(p)[1].full(), fd, rtol=1e-6, atol=1e-8)
+
+
+def test_bridge_is_float64_and_refuses_float32_outputs():
+    f = jax_function(lambda x: jnp.stack([x[0] * (1 + 1e-12)]), 1)
+    assert f(1.0).full().dtype == np.float64 and float(f(1.0)) - 1.0 == pytest.approx(1e-12)
+    with pytest.raises(TypeError, match="float64"):
+        jax_function(lambda x: x.astype(jnp.float32), 2)
+
+
+def test_batched_callback_is_block_diagonal_and_matches_single():
+    params = _mlp_params(1)
+    g = _mlp_jax(params)
+    n_pts = 4
+    fb = jax_function(g, 3, batch=n_pts)
+    x = ca.MX.sym("x", 3 * n_pts)
+    jac = ca.Function("j", [x], [ca.jacobian(fb(x), x)])
+    p = np.random.default_rng(2).normal(size=3 * n_pts)
+    J = jac(p)
+    assert J.sparsity().nnz() == n_pts * 2 * 3
+    single = jax.jacfwd(g)
+    for i in range(n_pts):
+        np.testing.assert_allclose(J.full()[2 * i:2 * i + 2, 3 * i:3 * i + 3],
+                                   np.asarray(single(jnp.asarray(p[3 * i:3 * i + 3]))),
+                                   rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("hessian", ["exact", "limited-memory"])
+def test_ipopt_solves_through_the_bridge_and_survives_garbage_collection(hessian):
+    def build():  # nothing of the bridge is referenced from outside this function
+        f = jax_function(lambda z: jnp.stack([z[0] ** 2 + jnp.sin(z[1])]), 2)
+        z = ca.MX.sym("z", 2)
+        nlp = {"x": z, "f": (z[0] - 1) ** 2 + (z[1] - 2) ** 2, "g": f(z)}
+        return ca.nlpsol("s", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": 0,
+                                              "ipopt.sb": "yes",
+                                              "ipopt.hessian_approximation": hessian})
+
+    n0 = registry_size()
+    solver = build()
+    gc.collect()
+    sol = solver(x0=[0.5, 0.5], lbg=0.5, ubg=0.5)
+    assert solver.stats()["success"]
+    z = sol["x"].full().ravel()
+    assert z[0] ** 2 + math.sin(z[1]) == pytest.approx(0.5, abs=1e-7)
+    assert registry_size() > n0  # the bridge kept its callbacks
+
+
+@pytest.fixture(scope="module")
+def lowfi():
+    return TrimModel.lowfi()
+
+
+def test_hover_trim_thrust_equals_weight(lowfi):
+    r = solve_trim(lowfi, 0.0)
+    assert r.ok, r.message
+    assert max(abs(v) for v in r.residuals.values()) < 1e-6
+    # independent re-evaluation with the names `vtol-aero evaluate` takes
+    m = vtol_aero.LowFidelityModel("default")
+    c = r.controls
+    loads = m.evaluate(speed=0.0, alpha_deg=c["alpha_deg"], rpm=c["rpm"], tilt_deg=c["tilt_deg"],
+                       deflect_deg=c["deflect_deg"])
+    axes = np.asarray(m.rotor_axes(m.operating_point(speed=0.0, tilt_deg=c["tilt_deg"]).tilt))
+    vertical_thrust = float(np.sum(np.asarray(loads.rotors.thrust) * axes[:, 2]))
+    assert vertical_thrust == pytest.approx(m.aircraft.weight, rel=1e-5)  # hover: T = W
+
+
+def test_cruise_trim_lift_equals_weight_and_matches_hand_arithmetic(lowfi):
+    r = solve_trim(lowfi, 30.0, fixed={"tilt_deg": 0.0, "rpm_hover": 0.0})
+    assert r.ok, r.message
+    ac = lowfi.aircraft
+    q = 0.5 * ac.air.density * 30.0**2
+    cl_needed = ac.weight / (q * ac.reference.area)  # level flight: L = W
+    m = vtol_aero.LowFidelityModel("default")
+    c = r.controls
+    loads = m.evaluate(speed=30.0, alpha_deg=c["alpha_deg"], rpm=c["rpm"],
+                       tilt_deg=c["tilt_deg"], deflect_deg=c["deflect_deg"])
+    assert float(loads.coefficients[0]) == pytest.approx(cl_needed, rel=1e-5)
+    assert abs(float(loads.force_wind[1])) < 1e-4 * ac.weight  # thrust balances drag
+    assert abs(float(loads.moment_body[1])) < 1e-4 * ac.weight * ac.reference.chord
+
+
+def test_requests_outside_the_box_or_infeasible_return_a_status(lowfi):
+    r = solve_trim(lowfi, 80.0)
+    assert r.status == "outside_trusted_box" and "80" in r.message
+    r = solve_trim(lowfi, 5.0, fixed={"tilt_deg": 0.0, "rpm_hover": 0.0})
+    assert r.status in ("infeasible", "failed") and not r.ok
+    assert "alpha" in r.limit
+
+
+def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
+    res = corridor(lowfi, [5.0, 30.0, 45.0], [0.0, 90.0], hover_rotors=False, progress=False)
+    assert res.feasible[0, 1] and res.feasible[0, 2]  # wing-borne cruise at tilt 0
+    assert not res.feasible[0, 0] and "alpha" in res.limit[0, 0]  # stall at 5 m/s
+    assert not res.feasible[1, 2] and "thrust" in res.limit[1, 2]  # rotors up at 45 m/s
+    for tilt, lo, hi in res.speed_range():
+        assert math.isnan(lo) or lo <= hi
+
+
+def test_cli_trim_json_re_evaluates_to_balance(tmp_path, capsys):
+    out = tmp_path / "t.csv"
+    assert main(["trim", "--speed", "30", "--json", "--out", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc[0]["status"] == "trimmed" and out.is_file()
+    c = doc[0]["controls"]
+    args = ["evaluate", "--speed", "30", "--alpha-deg", str(c["alpha_deg"]), "--json"]
+    for k, v in c["rpm"].items():
+        args += ["--rpm", f"{k}={v}"]
+    for k, v in c["tilt_deg"].items():
+        args += ["--tilt-deg", f"{k}={v}"]
+    for k, v in c["deflect_deg"].items():
+        args += ["--deflect-deg", f"{k}={v}"]
+    assert main(args) == 0
+    ev = json.loads(capsys.readouterr().out)
+    w = 25.0 * G
+    assert ev["forces_wind_N"]["lift"] == pytest.approx(w, rel=1e-5)
+    assert abs(ev["forces_wind_N"]["drag"]) < 1e-3 and abs(ev["moments_body_N_m"]["pitch"]) < 1e-3

@@ -1,0 +1,197 @@
+"""The CasADi bridge: any JAX function of a flat vector as a ``casadi.Function`` with JAX
+derivatives (the only module of the project that builds CasADi callbacks).
+
+``jax_function(f, n_in)`` wraps ``f: (n_in,) -> (n_out,)``. ``jax_function(f, n_in, batch=N)``
+wraps N independent copies in one callback: its input is the N points stacked point by point
+(N * n_in,), one call evaluates all of them with a single vmapped, jitted JAX call, and the
+Jacobian it declares is block-diagonal, so a collocation problem costs one Python round trip per
+evaluation instead of N.
+
+Three levels of callbacks are built and owned here, each compiled once:
+
+    level 0  x                      -> y                 jit(vmap(f))
+    level 1  (x, y)                 -> dy/dx             jit(vmap(jacfwd(f)))   (declared sparse)
+    level 2  (x, y, dy/dx)          -> d(dy/dx)/dx, d(dy/dx)/dy = 0   jit(vmap(hessian(f)))
+
+so IPOPT runs with ``hessian_approximation = "exact"`` as well as ``"limited-memory"``. Every
+callback is kept in a module registry for the life of the process: CasADi only holds weak
+references to Python callbacks, and letting one be garbage-collected during a solve would crash
+the interpreter.
+
+Everything is float64: the bridge refuses to run if JAX's x64 mode is off, and checks the dtype
+that the JAX function returns.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import casadi as ca
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["jax_function", "JaxCallback", "registry_size"]
+
+_REGISTRY: list = []  # every callback handed to CasADi, kept alive for the process
+_LOCK = threading.Lock()
+
+
+def registry_size() -> int:
+    """How many callbacks the bridge keeps alive (for tests and curiosity)."""
+    return len(_REGISTRY)
+
+
+def _keep(cb):
+    with _LOCK:
+        _REGISTRY.append(cb)
+    return cb
+
+
+class _Kernels:
+    """The jitted JAX functions and the sparsity patterns shared by the three levels."""
+
+    def __init__(self, f, n_in: int, batch: int):
+        if not jax.config.jax_enable_x64:
+            raise RuntimeError("trim.bridge: JAX is in float32 mode. Fix: import vtol_aero first, "
+                               "or set jax.config.update('jax_enable_x64', True).")
+        self.n, self.N = int(n_in), int(batch)
+        probe = jax.eval_shape(f, jax.ShapeDtypeStruct((self.n,), jnp.float64))
+        if probe.ndim != 1:
+            raise ValueError(f"trim.bridge: the function returns shape {probe.shape}; expected a "
+                             "flat vector (n_out,). Fix: return jnp.ravel(...) or stack outputs.")
+        if probe.dtype != jnp.float64:
+            raise TypeError(f"trim.bridge: the function returns {probe.dtype}; expected float64. "
+                            "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
+        self.m = int(probe.shape[0])
+        n, m, N = self.n, self.m, self.N
+        self.f = jax.jit(jax.vmap(f))
+
+        def with_value(x):
+            y = f(x)
+            return y, y
+
+        self.jac = jax.jit(jax.vmap(jax.jacfwd(with_value, has_aux=True)))  # (N, m, n), (N, m)
+        # IPOPT asks for the objective and the constraints (and their derivatives) separately at
+        # the same point; one evaluation serves both (the last point's value and Jacobian)
+        self._last_f = (None, None)
+        self._last_j = (None, None)
+        self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(f))))  # (N, m, n, n)
+        # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
+        i, k, j = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), indexing="ij")
+        rows1, cols1 = (i * m + k).ravel(), (i * n + j).ravel()
+        order1 = np.lexsort((rows1, cols1))
+        self.sp1 = ca.Sparsity.triplet(N * m, N * n, rows1[order1].tolist(),
+                                       cols1[order1].tolist())
+        self.order1 = order1  # J[i, k, j].ravel()[order1] are the nonzeros
+        # level 2: rows are the entries of dy/dx (column-major numel), columns the inputs
+        i, k, j, l_ = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), np.arange(n),
+                                  indexing="ij")
+        rows2 = ((i * n + j) * (N * m) + (i * m + k)).ravel()
+        cols2 = (i * n + l_).ravel()
+        order2 = np.lexsort((rows2, cols2))
+        self.sp2 = ca.Sparsity.triplet(N * m * N * n, N * n, rows2[order2].tolist(),
+                                       cols2[order2].tolist())
+        self.order2 = order2
+
+    def points(self, x):
+        x = x.full() if isinstance(x, ca.DM) else np.asarray(x, dtype=np.float64)
+        return x.reshape(self.N, self.n)
+
+    def value(self, x):
+        key = x.tobytes()
+        if self._last_f[0] != key:
+            self._last_f = (key, np.asarray(self.f(jnp.asarray(x))))
+        return self._last_f[1]
+
+    def jacobian(self, x):
+        key = x.tobytes()
+        if self._last_j[0] != key:
+            J, y = self.jac(jnp.asarray(x))
+            self._last_j = (key, np.asarray(J))
+            self._last_f = (key, np.asarray(y))
+        return self._last_j[1]
+
+
+class JaxCallback(ca.Callback):
+    """One level of the bridge (see the module docstring). Build with :func:`jax_function`."""
+
+    def __init__(self, name: str, kernels: _Kernels, level: int, opts: dict | None = None):
+        ca.Callback.__init__(self)
+        self.k = kernels
+        self.level = level
+        self._jac_cb = None
+        self.n_calls = 0
+        self.construct(name, dict(opts or {}))
+
+    # -- dimensions
+    def get_n_in(self):
+        return 1 + self.level
+
+    def get_n_out(self):
+        return 1 if self.level < 2 else 2
+
+    def get_sparsity_in(self, i):
+        k = self.k
+        if i == 0:
+            return ca.Sparsity.dense(k.N * k.n, 1)
+        if i == 1:
+            return ca.Sparsity.dense(k.N * k.m, 1)
+        return k.sp1
+
+    def get_sparsity_out(self, i):
+        k = self.k
+        if self.level == 0:
+            return ca.Sparsity.dense(k.N * k.m, 1)
+        if self.level == 1:
+            return k.sp1
+        nnz_rows = k.N * k.m * k.N * k.n
+        if i == 0:
+            return k.sp2
+        return ca.Sparsity(nnz_rows, k.N * k.m)
+
+    # -- evaluation
+    def eval(self, arg):
+        self.n_calls += 1
+        k = self.k
+        x = k.points(arg[0])
+        if self.level == 0:
+            return [k.value(x).reshape(-1, 1)]
+        if self.level == 1:
+            return [ca.DM(k.sp1, k.jacobian(x).ravel()[k.order1])]
+        H = np.asarray(k.hes(jnp.asarray(x)))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+        nnz_rows = k.N * k.m * k.N * k.n
+        return [ca.DM(k.sp2, H.ravel()[k.order2]), ca.DM(nnz_rows, k.N * k.m)]
+
+    # -- derivatives
+    def has_jac_sparsity(self, oind, iind):
+        return self.level < 2
+
+    def get_jac_sparsity(self, oind, iind, symmetric):
+        k = self.k
+        rows = self.sparsity_out(oind).numel()
+        cols = self.sparsity_in(iind).numel()
+        if iind == 0 and oind == 0:
+            return k.sp1 if self.level == 0 else k.sp2
+        return ca.Sparsity(rows, cols)
+
+    def has_jacobian(self, *args):
+        return self.level < 2
+
+    def get_jacobian(self, name, inames, onames, opts):
+        if self._jac_cb is None:
+            self._jac_cb = _keep(JaxCallback(name, self.k, self.level + 1, opts))
+        return self._jac_cb
+
+
+def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
+                 opts: dict | None = None) -> JaxCallback:
+    """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function.
+
+    With ``batch=N`` the function takes the N points stacked (N * n_in,) and returns their outputs
+    stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.
+    The returned object is a ``casadi.Function``; it and its derivative callbacks stay alive for
+    the process (see the module docstring).
+    """
+    kernels = _Kernels(f, n_in, 1 if batch is None else batch)
+    return _keep(JaxCallback(name, kernels, 0, opts))

@@ -1,0 +1,89 @@
+"""What the optimisation problems need to know about a model: a pure JAX function of the paper's 8
+inputs, the outputs it returns, the box it can be trusted in, and the aircraft it describes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from vtol_aero.aircraft import Aircraft, load_aircraft
+from vtol_aero.data import ModelFileError
+from vtol_aero.model import LowFidelityModel
+from vtol_aero.paper import OUTPUTS, PAPER_INPUTS, paper_function
+
+__all__ = ["TrimModel", "LOWFI_BOX"]
+
+# where the low-fidelity model may be used: the paper's box, any tilt-rotor RPM up to 10000, hover
+# rotors from stopped to 6000 RPM
+LOWFI_BOX = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (0.0, 10000.0),
+             "rpm_port": (0.0, 10000.0), "tilt_star_deg": (0.0, 110.0),
+             "tilt_port_deg": (0.0, 110.0), "elevator_deg": (-15.0, 15.0),
+             "rpm_hover": (0.0, 6000.0)}
+
+
+@dataclass(eq=False)
+class TrimModel:
+    """``fun(x (8,)) -> y`` with ``y`` in ``outputs`` order (coefficients on q_ref, power in W)."""
+
+    name: str
+    fun: object
+    outputs: tuple[str, ...]
+    box: dict[str, tuple[float, float]]
+    aircraft: Aircraft
+    cache: dict = field(default_factory=dict, repr=False)  # compiled solvers, one per problem
+
+    def __post_init__(self):
+        missing = [o for o in ("CL", "CD", "Cm", "power") if o not in self.outputs]
+        if missing:
+            raise ValueError(f"TrimModel {self.name}: outputs {list(self.outputs)} lack "
+                             f"{missing}; trim needs CL, CD, Cm and power. Fix: train the "
+                             "surrogate with those outputs.")
+        self._jit = jax.jit(self.fun)
+
+    def evaluate(self, x) -> dict[str, float]:
+        """Outputs at one input vector (8,), evaluated by JAX outside any optimiser."""
+        y = np.asarray(self._jit(np.asarray(x, dtype=float)))
+        return dict(zip(self.outputs, map(float, y)))
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([self.box[k][0] for k in PAPER_INPUTS])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([self.box[k][1] for k in PAPER_INPUTS])
+
+    @staticmethod
+    def lowfi(aircraft="default") -> TrimModel:
+        """The low-fidelity physics itself."""
+        m = LowFidelityModel(aircraft)
+        return TrimModel("lowfi", paper_function(m), OUTPUTS, dict(LOWFI_BOX), m.aircraft)
+
+    @staticmethod
+    def from_surrogate(sur, box: dict, aircraft=None, name: str | None = None) -> TrimModel:
+        """A trained surrogate, trusted in ``box`` (its training data's ranges)."""
+        phys = sur.physics()
+        ac = aircraft or (phys.aircraft if phys is not None else load_aircraft("default"))
+        return TrimModel(name or sur.kind, sur, tuple(sur.output_names), dict(box), ac)
+
+    @staticmethod
+    def load(folder, aircraft=None) -> TrimModel:
+        """A model folder written by ``vtol-aero train``: the trusted box is its training rows'
+        range, recorded in model.json."""
+        from vtol_aero.training import load_model
+
+        sur = load_model(folder, aircraft)
+        meta = json.loads((Path(folder) / "model.json").read_text())
+        box = meta.get("trusted_box")
+        if not box:
+            raise ModelFileError(f"{folder}: model.json has no trusted_box (the training data's "
+                                 "input ranges). Fix: retrain with 'vtol-aero train', which "
+                                 "records it.")
+        ac = aircraft if isinstance(aircraft, Aircraft) else (
+            load_aircraft(aircraft) if aircraft else None)
+        return TrimModel.from_surrogate(sur, {k: tuple(v) for k, v in box.items()}, ac,
+                                        name=Path(folder).name)
