@@ -55,13 +55,13 @@ def main():
             y = sur(x)
             return y, y
 
-        f = jax.jit(sur)
+        f = jax.jit(lambda x, sur=sur: sur(x))
         fj = jax.jit(jax.jacfwd(aux, has_aux=True))
         fb = jax.jit(jax.vmap(sur))
         jax.block_until_ready(fb(xb))
-        t1 = timeit(lambda: jax.block_until_ready(f(x1)))
-        tj = timeit(lambda: jax.block_until_ready(fj(x1)))
-        tb = timeit(lambda: jax.block_until_ready(fb(xb)), repeat=3, min_time=0.0)
+        t1 = timeit(lambda f=f: jax.block_until_ready(f(x1)))
+        tj = timeit(lambda fj=fj: jax.block_until_ready(fj(x1)))
+        tb = timeit(lambda fb=fb: jax.block_until_ready(fb(xb)), repeat=3, min_time=0.0)
         rows.append((kind, t1 * 1e3, tj * 1e3, tb, t_train, hist.stopped))
     print(f"\nvtol-aero {vtol_aero.__version__} surrogate benchmark - "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, jax "

@@ -176,3 +176,39 @@ def test_cli_trim_json_re_evaluates_to_balance(tmp_path, capsys):
     w = 25.0 * G
     assert ev["forces_wind_N"]["lift"] == pytest.approx(w, rel=1e-5)
     assert abs(ev["forces_wind_N"]["drag"]) < 1e-3 and abs(ev["moments_body_N_m"]["pitch"]) < 1e-3
+
+
+def test_transition_satisfies_dynamics_and_constraints(lowfi):
+    from trim import transition
+
+    r = transition(lowfi, v_final=30.0, nodes=14)
+    assert r.ok, r.message
+    assert r.defects < 1e-5  # trapezoidal dynamics recomputed by the model, m/s
+    assert r.max_accel_g <= 0.3 + 1e-6
+    assert abs(r.u[0]) < 1e-9 and abs(r.u[-1] - 30.0) < 1e-6
+    assert np.all(np.abs(r.h) <= 2.0 + 1e-6)  # altitude band
+    assert r.inputs[-1, 7] < 1e-6  # hover rotors stopped at the end
+    tilt_rate = np.abs(np.diff(r.inputs[:, 4])) / np.diff(r.time)
+    assert np.all(tilt_rate <= 15.0 + 1e-6)
+    assert r.energy_J > 0 and r.duration_s > 30.0 / (0.3 * G) - 1e-6  # at most 0.3 g on average
+
+
+@pytest.mark.slow
+def test_sweep_on_dask_matches_local_processes():
+    from dask.distributed import Client, LocalCluster
+
+    from trim.sweep import sweep
+
+    grid = {"mass": [24.0, 26.0]}
+    local = sweep(grid, speeds=[30.0], workers=2, progress=False)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        remote = sweep(grid, speeds=[30.0], client=client, progress=False)
+    assert len(local) == len(remote) == 2
+    for a, b in zip(local, remote):
+        assert a["mass"] == b["mass"] and a["status"] == b["status"] == "trimmed"
+        assert a["power_W"] == pytest.approx(b["power_W"], rel=1e-9)
+    # heavier aircraft, more power (hand arithmetic: induced + profile power rise with weight)
+    assert local[1]["power_W"] > local[0]["power_W"]
+    bad = sweep({"wing_span_scale": [1.0]}, speeds=[30.0], model="/nonexistent", progress=False)
+    assert bad[0]["status"] == "error" and "nonexistent" in bad[0]["message"]

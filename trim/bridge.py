@@ -76,6 +76,11 @@ class _Kernels:
         # the same point; one evaluation serves both (the last point's value and Jacobian)
         self._last_f = (None, None)
         self._last_j = (None, None)
+        # compile value and Jacobian now (once), not inside the first solve; the Hessian
+        # compiles on first use, as limited-memory IPOPT never asks for it
+        zeros = jnp.zeros((N, n))
+        jax.block_until_ready(self.f(zeros))
+        jax.block_until_ready(self.jac(zeros))
         self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(f))))  # (N, m, n, n)
         # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
         i, k, j = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), indexing="ij")

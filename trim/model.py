@@ -42,7 +42,8 @@ class TrimModel:
             raise ValueError(f"TrimModel {self.name}: outputs {list(self.outputs)} lack "
                              f"{missing}; trim needs CL, CD, Cm and power. Fix: train the "
                              "surrogate with those outputs.")
-        self._jit = jax.jit(self.fun)
+        fun = self.fun
+        self._jit = jax.jit(lambda x: fun(x))  # a surrogate module is not hashable itself
 
     def evaluate(self, x) -> dict[str, float]:
         """Outputs at one input vector (8,), evaluated by JAX outside any optimiser."""

@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_corridor"]
+__all__ = ["plot_corridor", "plot_transition"]
 
 
 def plot_corridor(res, path, title="transition corridor", ax=None, save=True):
@@ -39,3 +39,43 @@ def plot_corridor(res, path, title="transition corridor", ax=None, save=True):
         fig.savefig(path, dpi=120)
         plt.close(fig)
     return ax
+
+
+def plot_transition(res, path, title="transition", corridor=None):
+    """Time histories (speed, altitude, tilt, alpha, RPMs, elevator, power) and the speed-tilt
+    path, over the corridor when one is given."""
+    t = res.time
+    x = res.inputs
+    fig, axes = plt.subplots(3, 3, figsize=(12, 8))
+    panels = [
+        ("speed [m/s]", [(x[:, 0], "airspeed")]),
+        ("altitude [m]", [(res.h, "h")]),
+        ("tilt [deg]", [(x[:, 4], "tilt")]),
+        ("alpha [deg]", [(x[:, 1], "alpha")]),
+        ("RPM", [(x[:, 2], "tilt rotors"), (x[:, 7], "hover rotors")]),
+        ("elevator [deg]", [(x[:, 6], "elevator")]),
+        ("shaft power [kW]", [(res.power_W / 1000.0, "power")]),
+    ]
+    for ax, (label, lines) in zip(axes.ravel(), panels):
+        for y, name in lines:
+            ax.plot(t, y, label=name)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if len(lines) > 1:
+            ax.legend(fontsize=7)
+    ax = axes.ravel()[7]
+    if corridor is not None:
+        plot_corridor(corridor, None, title="path in the corridor", ax=ax, save=False)
+    ax.plot(x[:, 0], x[:, 4], "r.-", label="schedule")
+    ax.set_xlabel("airspeed [m/s]")
+    ax.set_ylabel("tilt [deg]")
+    ax.legend(fontsize=7)
+    axes.ravel()[8].axis("off")
+    axes.ravel()[8].text(0.0, 0.5, f"{res.message}\n\nduration {res.duration_s:.1f} s\n"
+                         f"energy {res.energy_J / 1000:.1f} kJ\nmax |a| {res.max_accel_g:.2f} g",
+                         fontsize=8, wrap=True)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -100,7 +100,7 @@ class _TrimNLP:
         self.hi = np.array([min(hi[i] for i in self.map[n]) for n in self.names])
         self.width = np.where(self.hi > self.lo, self.hi - self.lo, 1.0)
         u = ca.MX.sym("u", len(self.names))
-        p = ca.MX.sym("p", 2)  # speed [m/s], gamma [rad]
+        p = ca.MX.sym("p", 5)  # speed [m/s], gamma [rad], weight [N], cg offset x, z [m]
         parts = [None] * 8
         parts[0] = p[0]
         for j, n in enumerate(self.names):
@@ -112,15 +112,14 @@ class _TrimNLP:
         o = {k: y[i] for i, k in enumerate(model.outputs)}
         ac = model.aircraft
         r = ac.reference
-        w = ac.weight
+        w = p[2]
         qs = 0.5 * ac.air.density * r.speed**2 * r.area
         alpha = x8[1] * math.pi / 180
         lift, drag = o["CL"] * qs, o["CD"] * qs
         # total force in geometry axes (x aft, z up), then the moment about the cg
         fx = -lift * ca.sin(alpha) + drag * ca.cos(alpha)
         fz = lift * ca.cos(alpha) + drag * ca.sin(alpha)
-        d = np.asarray(r.point) - np.asarray(ac.mass.cg)
-        m_cg = o["Cm"] * qs * r.chord + d[2] * fx - d[0] * fz
+        m_cg = o["Cm"] * qs * r.chord + p[4] * fx - p[3] * fz  # p[3:5] = reference point - cg
         g = [lift / w - ca.cos(p[1]), drag / w + ca.sin(p[1]), m_cg / (w * r.chord)]
         self.eq = ["lift - W cos(gamma)", "drag + W sin(gamma)", "pitching moment"]
         if asymmetric:
@@ -152,7 +151,7 @@ class _TrimNLP:
         order = [hover, mid, cruise] if speed < 12 else [cruise, mid, hover]
         return [np.array([gs[n] for n in self.names]) for gs in order]
 
-    def solve(self, speed, gamma, fixed: dict, x0_phys):
+    def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props):
         lbx = np.zeros(len(self.names))
         ubx = np.ones(len(self.names))
         for n, v in fixed.items():
@@ -160,7 +159,7 @@ class _TrimNLP:
             lbx[j] = ubx[j] = (v - self.lo[j]) / self.width[j]
         u0 = np.clip((x0_phys - self.lo) / self.width, lbx, ubx)
         t0 = time.perf_counter()
-        sol = self.solver(x0=u0, p=[speed, gamma], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        sol = self.solver(x0=u0, p=[speed, gamma, *mass_props], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
         st = self.solver.stats()
         u = np.clip(sol["x"].full().ravel(), lbx, ubx)  # IPOPT relaxes bounds by ~1e-8
         return u, st, time.perf_counter() - t0
@@ -174,22 +173,21 @@ class _TrimNLP:
                 x[i] = phys[j]
         return x
 
-    def residuals(self, x, gamma):
+    def residuals(self, x, gamma, mass_props):
         """The trim equations recomputed with the model's JAX function, outside the optimiser."""
         m = self.model
         o = m.evaluate(x)
         ac = m.aircraft
         r = ac.reference
-        w = ac.weight
+        w, dx, dz = mass_props
         qs = 0.5 * ac.air.density * r.speed**2 * r.area
         a = math.radians(x[1])
         lift, drag = o["CL"] * qs, o["CD"] * qs
         fx = -lift * math.sin(a) + drag * math.cos(a)
         fz = lift * math.cos(a) + drag * math.sin(a)
-        d = np.asarray(r.point) - np.asarray(ac.mass.cg)
         res = {"lift - W cos(gamma)": lift / w - math.cos(gamma),
                "drag + W sin(gamma)": drag / w + math.sin(gamma),
-               "pitching moment": (o["Cm"] * qs * r.chord + d[2] * fx - d[0] * fz) / (w * r.chord)}
+               "pitching moment": (o["Cm"] * qs * r.chord + dz * fx - dx * fz) / (w * r.chord)}
         if self.asym:
             for k, label in (("CY", "side force"), ("Cl", "rolling moment"),
                              ("Cn", "yawing moment")):
@@ -220,14 +218,22 @@ def _describe(nlp: _TrimNLP, u, res, fixed=()):
 
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
-               hessian: str = "limited-memory", tol: float = 1e-6) -> TrimResult:
+               hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
+               cg=None) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
     controls for the asymmetric problem). ``x0`` gives an initial guess in the same names.
-    Infeasible requests and speeds outside the trusted box come back as a status, never raise.
+    ``mass`` [kg] and ``cg`` [m, (3,)] override the aircraft file's (the NLP takes them as
+    parameters, so a mass / cg sweep reuses one compiled solver). Infeasible requests and speeds
+    outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
+    ac = model.aircraft
+    m_kg = ac.mass.mass if mass is None else float(mass)
+    cg_v = np.asarray(ac.mass.cg if cg is None else cg, dtype=float)
+    d = np.asarray(ac.reference.point) - cg_v
+    mass_props = (m_kg * G, float(d[0]), float(d[2]))
     gamma_deg = math.degrees(flight_path_angle)
     lo_v, hi_v = model.box["speed"]
     nlp = _nlp(model, asymmetric, hessian)
@@ -255,11 +261,11 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     iters = 0
     t_total = 0.0
     for start in starts:
-        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start)
+        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props)
         iters += int(st.get("iter_count", 0))
         t_total += dt
         x = nlp.inputs(u, speed)
-        res, out = nlp.residuals(x, flight_path_angle)
+        res, out = nlp.residuals(x, flight_path_angle, mass_props)
         ok = st.get("success", False) and max(abs(v) for v in res.values()) < tol
         cand = (ok, -out["power"] if ok else -max(abs(v) for v in res.values()), u, x, res, out,
                 st)

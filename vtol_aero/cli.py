@@ -59,6 +59,12 @@ EPILOG_CORRIDOR = """examples:
   vtol-aero corridor --no-hover-rotors -o wingborne.png
 """
 
+EPILOG_TRANSITION = """examples:
+  vtol-aero transition -o transition.png
+  vtol-aero transition --model models/piml-a --final-speed 35 --nodes 60 --objective energy
+  vtol-aero transition --objective time --max-accel-g 0.25 -o fast.png
+"""
+
 EPILOG_VIEW = """examples:
   vtol-aero view -o geometry.png
   vtol-aero view my_aircraft.toml --speed 25 --alpha-deg 4 --rpm tilt=8000 -o mine.png
@@ -458,6 +464,31 @@ def cmd_corridor(args) -> int:
     return 0
 
 
+def cmd_transition(args) -> int:
+    from trim.plots import plot_transition
+    from trim.transition import transition
+
+    model = _trim_model(args)
+    res = transition(model, v_final=args.final_speed, nodes=args.nodes, objective=args.objective,
+                     max_accel_g=args.max_accel_g, tilt_rate_deg_s=args.tilt_rate_deg_s,
+                     altitude_band_m=args.altitude_band)
+    if len(res.time):
+        csv_path = args.output.rsplit(".", 1)[0] + ".csv"
+        res.to_csv(csv_path)
+        plot_transition(res, args.output, title=f"{args.objective} transition, {model.name}")
+    if args.json:
+        print(json.dumps({"status": res.status, "message": res.message,
+                          "duration_s": _num(res.duration_s), "energy_J": _num(res.energy_J),
+                          "max_accel_g": _num(res.max_accel_g),
+                          "dynamics_defect_mps": _num(res.defects),
+                          "solve_time_s": res.solve_time_s}, indent=2))
+    else:
+        print(res.message)
+        if len(res.time):
+            _say(args, f"wrote {args.output} and {csv_path} (solve {res.solve_time_s:.0f} s)")
+    return 0 if res.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vtol-aero", description="Tilt-rotor eVTOL aerodynamics: low-fidelity physics "
@@ -548,6 +579,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="corridor.png", help="PNG (a CSV is written beside)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_corridor)
+
+    p = sub.add_parser("transition", help="optimal hover-to-cruise transition (collocation)",
+                       epilog=EPILOG_TRANSITION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--final-speed", type=float, default=35.0, help="cruise speed [m/s]")
+    p.add_argument("--nodes", type=int, default=40, help="collocation nodes")
+    p.add_argument("--objective", default="energy", choices=["energy", "time", "mix"])
+    p.add_argument("--max-accel-g", type=float, default=0.3)
+    p.add_argument("--tilt-rate-deg-s", type=float, default=15.0)
+    p.add_argument("--altitude-band", type=float, default=2.0, help="+- metres")
+    p.add_argument("-o", "--output", default="transition.png", help="PNG (a CSV beside it)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_transition)
     return parser
 
 

@@ -1,0 +1,245 @@
+"""Hover-to-cruise transition by direct collocation (trapezoidal), solved by IPOPT.
+
+Point-mass longitudinal dynamics in the vertical plane. The states are the horizontal and
+vertical velocity (u, w) [m/s], the altitude h [m] and the distance x [m]. The flight-path angle
+is gamma = atan2(w, u + eps), which is the true angle once the speed exceeds eps = 0.5 m/s; in
+hover the wind axes are the body axes rotated by alpha, as in the model. The model's lift L and
+drag D (thrust included) give::
+
+    m du/dt = -D cos(gamma) - L sin(gamma)
+    m dw/dt = -D sin(gamma) + L cos(gamma) - W
+    dh/dt = w,   dx/dt = u
+
+The controls at each node are alpha, tilt-rotor RPM, tilt, elevator and hover-rotor RPM, inside
+the model's trusted box. The pitching moment about the cg is zero at every node (trimmed). The
+constraints are acceleration magnitude <= a_max, a tilt-rate limit, an altitude band, rest at
+the start, and steady level flight at the final speed with the hover rotors stopped (where the
+box allows 0 RPM).
+
+Objectives:
+- ``"energy"`` (default): the integral of shaft power;
+- ``"time"``: the final time;
+- ``"mix"``: energy / E_ref + weight * time / T_ref.
+
+The model is evaluated at all nodes at once through the batched bridge. The initial guess comes
+from trim points along a linear speed ramp.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .bridge import jax_function
+from .model import TrimModel
+from .problems import solve_trim
+
+__all__ = ["TransitionResult", "transition"]
+
+G = 9.80665
+_EPS = 0.5
+
+
+@dataclass
+class TransitionResult:
+    status: str  # "optimal", "failed", "infeasible"
+    message: str
+    time: np.ndarray  # (N,) [s]
+    u: np.ndarray
+    w: np.ndarray
+    h: np.ndarray
+    x: np.ndarray
+    inputs: np.ndarray  # (N, 8) model inputs per node
+    power_W: np.ndarray
+    energy_J: float
+    duration_s: float
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    defects: float = float("nan")  # largest dynamics residual, recomputed outside the optimiser
+    max_accel_g: float = float("nan")
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "optimal"
+
+    def to_csv(self, path):
+        cols = ["time_s", "u_mps", "w_mps", "h_m", "x_m", "speed_mps", "alpha_deg", "rpm_star",
+                "rpm_port", "tilt_star_deg", "tilt_port_deg", "elevator_deg", "rpm_hover",
+                "power_W"]
+        lines = [",".join(cols)]
+        for k in range(len(self.time)):
+            x = self.inputs[k]
+            lines.append(",".join(f"{v:.6g}" for v in (
+                self.time[k], self.u[k], self.w[k], self.h[k], self.x[k], x[0], x[1], x[2], x[3],
+                x[4], x[5], x[6], x[7], self.power_W[k])))
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+
+
+def _guess(model: TrimModel, n: int, v_final: float, duration: float):
+    """Controls along a constant-acceleration speed ramp from quasi-steady trims.
+
+    A steady climb angle with sin(gamma) = a / g asks the model for net forward force m a (and
+    lift W cos(gamma), within 1 % of W for a <= 0.15 g), so each trim is nearly the accelerating
+    flight the ramp needs. The last point is level, steady, with the hover rotors stopped."""
+    a = v_final / duration
+    gam = math.asin(min(a / G, 0.5))
+    speeds = np.linspace(0.0, v_final, 8)
+    ctl = []
+    warm = None
+    for k, v in enumerate(speeds):
+        last = k == len(speeds) - 1
+        fixed = {"rpm_hover": max(0.0, model.box["rpm_hover"][0])} if last else None
+        r = solve_trim(model, float(v), 0.0 if last else gam, fixed=fixed, x0=warm)
+        x = r.inputs
+        ctl.append([x[1], x[2], x[4], x[6], x[7]])
+        if r.ok:
+            warm = {"alpha_deg": x[1], "rpm_tilt": x[2], "tilt_deg": x[4], "elevator_deg": x[6],
+                    "rpm_hover": x[7]}
+    ctl = np.array(ctl)
+    t = np.linspace(0, 1, n)
+    ramp = t * v_final
+    return ramp, np.stack([np.interp(ramp, speeds, ctl[:, j]) for j in range(5)], axis=1)
+
+
+def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
+               objective: str = "energy", time_weight: float = 1.0, max_accel_g: float = 0.3,
+               tilt_rate_deg_s: float = 15.0, altitude_band_m: float = 2.0,
+               duration_bounds=(5.0, 120.0), hessian: str = "limited-memory",
+               progress: bool = True) -> TransitionResult:
+    """Optimal transition from hover to level flight at ``v_final`` [m/s]."""
+    if objective not in ("energy", "time", "mix"):
+        raise ValueError(f"transition: objective {objective!r}; expected 'energy', 'time' or "
+                         "'mix'.")
+    lo_v, hi_v = model.box["speed"]
+    if not lo_v <= v_final <= hi_v or lo_v > 0:
+        return TransitionResult("infeasible", f"final speed {v_final:g} m/s or hover (0 m/s) "
+                                f"lies outside the trusted speed range [{lo_v:g}, {hi_v:g}] "
+                                "m/s; not solved.", *(np.zeros(0),) * 5, np.zeros((0, 8)),
+                                np.zeros(0), math.nan, math.nan)
+    ac = model.aircraft
+    mass, w_n = ac.mass.mass, ac.weight
+    r = ac.reference
+    qs = 0.5 * ac.air.density * r.speed**2 * r.area
+    dcg = np.asarray(r.point) - np.asarray(ac.mass.cg)
+    lo, hi = model.lo, model.hi
+    # control vector per node: alpha, rpm_tilt, tilt, elevator, rpm_hover (box-scaled to [0, 1])
+    c_idx = [1, 2, 4, 6, 7]
+    c_lo = np.array([lo[1], max(lo[2], lo[3]), max(lo[4], lo[5]), lo[6], lo[7]])
+    c_hi = np.array([hi[1], min(hi[2], hi[3]), min(hi[4], hi[5]), hi[6], hi[7]])
+    c_w = np.where(c_hi > c_lo, c_hi - c_lo, 1.0)
+    n = int(nodes)
+    opti = ca.Opti()
+    U = opti.variable(5, n)  # scaled controls
+    S = opti.variable(4, n)  # u/V_f, w/5, h/5, x/1000
+    T = opti.variable()
+    sc = np.array([max(v_final, 1.0), 5.0, 5.0, 1000.0])
+    st = [S[i, :] * sc[i] for i in range(4)]
+    u, w, h, xpos = st
+    ctl = [c_lo[j] + c_w[j] * U[j, :] for j in range(5)]
+    speed = ca.sqrt(u**2 + w**2 + 1e-6)
+    gam = ca.atan2(w, u + _EPS)
+    inputs = ca.vertcat(speed, ctl[0], ctl[1], ctl[1], ctl[2], ctl[2], ctl[3], ctl[4])  # (8, n)
+    f = jax_function(model.fun, 8, batch=n, name=f"{model.name}_transition")
+    y = ca.reshape(f(ca.vec(inputs)), len(model.outputs), n)
+    o = {k: y[i, :] for i, k in enumerate(model.outputs)}
+    lift, drag = o["CL"] * qs, o["CD"] * qs
+    du = (-drag * ca.cos(gam) - lift * ca.sin(gam)) / mass
+    dw = (-drag * ca.sin(gam) + lift * ca.cos(gam) - w_n) / mass
+    alpha = ctl[0] * math.pi / 180
+    fx = -lift * ca.sin(alpha) + drag * ca.cos(alpha)
+    fz = lift * ca.cos(alpha) + drag * ca.sin(alpha)
+    m_cg = (o["Cm"] * qs * r.chord + dcg[2] * fx - dcg[0] * fz) / (w_n * r.chord)
+    power = o["power"]
+    dt = T / (n - 1)
+    rates = [du, dw, w, u]
+    for i in range(4):
+        opti.subject_to((st[i][1:] - st[i][:-1]) / sc[i]
+                        == dt / 2 * (rates[i][1:] + rates[i][:-1]) / sc[i])
+    opti.subject_to(m_cg == 0)
+    opti.subject_to((du**2 + dw**2) / G**2 <= max_accel_g**2)
+    tilt_rate = (ctl[2][1:] - ctl[2][:-1]) / dt
+    opti.subject_to(opti.bounded(-tilt_rate_deg_s, tilt_rate, tilt_rate_deg_s))
+    opti.subject_to(opti.bounded(-altitude_band_m / 5.0, S[2, :], altitude_band_m / 5.0))
+    opti.subject_to(opti.bounded(0, ca.vec(U), 1))
+    opti.subject_to(S[0, 0] == 0)
+    opti.subject_to(S[1, 0] == 0)
+    opti.subject_to(S[2, 0] == 0)
+    opti.subject_to(S[3, 0] == 0)
+    opti.subject_to(u[n - 1] == v_final)
+    opti.subject_to(w[n - 1] == 0)
+    opti.subject_to(du[n - 1] == 0)
+    opti.subject_to(dw[n - 1] == 0)
+    opti.subject_to(S[0, :] >= 0)  # no flying backwards
+    if lo[7] <= 0.0:
+        opti.subject_to(U[4, n - 1] == (0.0 - c_lo[4]) / c_w[4])
+    opti.subject_to(opti.bounded(duration_bounds[0], T, duration_bounds[1]))
+    energy = dt / 2 * ca.sum2(power[:-1] + power[1:])
+    e_ref = w_n * v_final * 10.0  # J, a scale
+    t_ref = v_final / (0.15 * G)
+    if objective == "energy":
+        J = energy / e_ref
+    elif objective == "time":
+        J = T / t_ref
+    else:
+        J = energy / e_ref + time_weight * T / t_ref
+    reg = 1e-4 * ca.sumsqr(U[:, 1:] - U[:, :-1])
+    opti.minimize(J + reg)
+    # initial guess: a constant-acceleration ramp at the trimmed controls
+    t_guess = min(max(v_final / (0.4 * max_accel_g * G), duration_bounds[0]), duration_bounds[1])
+    ramp, cg = _guess(model, n, v_final, t_guess)
+    opti.set_initial(T, t_guess)
+    tt = np.linspace(0, t_guess, n)
+    opti.set_initial(S[0, :], ramp / sc[0])
+    opti.set_initial(S[1, :], 0.0)
+    opti.set_initial(S[2, :], 0.0)
+    opti.set_initial(S[3, :], np.cumsum(np.r_[0, np.diff(tt) * 0.5 * (ramp[1:] + ramp[:-1])])
+                     / sc[3])
+    opti.set_initial(U, ((cg - c_lo) / c_w).T.clip(0, 1))
+    opti.solver("ipopt", {"print_time": 0, "error_on_fail": False},
+                {"print_level": 0, "sb": "yes", "hessian_approximation": hessian,
+                 "max_iter": 1500, "tol": 1e-6})
+    t0 = time.perf_counter()
+    try:
+        val = opti.solve_limited().value
+    except RuntimeError:  # IPOPT gave up (e.g. infeasible): report the last iterate
+        val = opti.debug.value
+    dt_solve = time.perf_counter() - t0
+    stats = opti.stats()
+    ok = stats.get("success", False)
+    Tn = float(val(T))
+    Uv = np.atleast_2d(val(U))
+    Sv = np.atleast_2d(val(S)) * sc[:, None]
+    ctl_v = c_lo[:, None] + c_w[:, None] * Uv
+    inp = np.zeros((n, 8))
+    inp[:, 0] = np.sqrt(Sv[0] ** 2 + Sv[1] ** 2 + 1e-6)
+    for j, i in enumerate(c_idx):
+        inp[:, i] = ctl_v[j]
+    inp[:, 3] = inp[:, 2]
+    inp[:, 5] = inp[:, 4]
+    inp = np.clip(inp, lo, hi)
+    # recompute the dynamics with the model, outside the optimiser
+    outs = np.array([[model.evaluate(inp[k])[name] for name in model.outputs] for k in range(n)])
+    oi = {k: outs[:, i] for i, k in enumerate(model.outputs)}
+    L, D = oi["CL"] * qs, oi["CD"] * qs
+    g_ = np.arctan2(Sv[1], Sv[0] + _EPS)
+    a_u = (-D * np.cos(g_) - L * np.sin(g_)) / mass
+    a_w = (-D * np.sin(g_) + L * np.cos(g_) - w_n) / mass
+    h_step = Tn / (n - 1)
+    defect = max(
+        np.max(np.abs(np.diff(Sv[0]) - h_step / 2 * (a_u[1:] + a_u[:-1]))),
+        np.max(np.abs(np.diff(Sv[1]) - h_step / 2 * (a_w[1:] + a_w[:-1]))))
+    p = oi["power"]
+    energy_v = float(h_step / 2 * np.sum(p[1:] + p[:-1]))
+    status = "optimal" if ok else "failed"
+    msg = (f"{status}: IPOPT {stats.get('return_status')} after {stats.get('iter_count')} "
+           f"iterations; {Tn:.1f} s, {energy_v / 1000:.1f} kJ; largest dynamics defect "
+           f"{defect:.2e} m/s")
+    return TransitionResult(status, msg, np.linspace(0, Tn, n), Sv[0], Sv[1], Sv[2], Sv[3], inp,
+                            p, energy_v, Tn, int(stats.get("iter_count", 0)), dt_solve,
+                            float(defect), float(np.max(np.hypot(a_u, a_w)) / G))
