@@ -154,7 +154,7 @@ def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
     assert res.feasible[0, 1] and res.feasible[0, 2]  # wing-borne cruise at tilt 0
     assert not res.feasible[0, 0] and "alpha" in res.limit[0, 0]  # stall at 5 m/s
     assert not res.feasible[1, 2] and "thrust" in res.limit[1, 2]  # rotors up at 45 m/s
-    for tilt, lo, hi in res.speed_range():
+    for _tilt, lo, hi in res.speed_range():
         assert math.isnan(lo) or lo <= hi
 
 
@@ -212,3 +212,19 @@ def test_sweep_on_dask_matches_local_processes():
     assert local[1]["power_W"] > local[0]["power_W"]
     bad = sweep({"wing_span_scale": [1.0]}, speeds=[30.0], model="/nonexistent", progress=False)
     assert bad[0]["status"] == "error" and "nonexistent" in bad[0]["message"]
+
+
+def test_trim_with_a_saved_surrogate_stays_in_its_training_box(tmp_path):
+    out = tmp_path / "ann"
+    assert main(["train", "--model", "ann", "--data", "trim", "--out", str(out), "--steps",
+                 "200", "--quiet"]) == 0
+    model = TrimModel.load(out)
+    meta = json.loads((out / "model.json").read_text())
+    box = meta["trusted_box"]
+    r = solve_trim(model, 20.0)
+    assert r.status in ("trimmed", "infeasible", "failed")
+    for i, k in enumerate(["speed", "alpha_deg", "rpm_star", "rpm_port", "tilt_star_deg",
+                           "tilt_port_deg", "elevator_deg", "rpm_hover"]):
+        assert box[k][0] - 1e-9 <= r.inputs[i] <= box[k][1] + 1e-9
+    far = solve_trim(model, box["speed"][1] + 5.0)
+    assert far.status == "outside_trusted_box"

@@ -24,6 +24,7 @@ that the JAX function returns.
 
 from __future__ import annotations
 
+import re
 import threading
 
 import casadi as ca
@@ -31,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["jax_function", "JaxCallback", "registry_size"]
+__all__ = ["jax_function", "JaxCallback", "registry_size", "casadi_name"]
 
 _REGISTRY: list = []  # every callback handed to CasADi, kept alive for the process
 _LOCK = threading.Lock()
@@ -189,6 +190,13 @@ class JaxCallback(ca.Callback):
         return self._jac_cb
 
 
+def casadi_name(name: str) -> str:
+    """A valid CasADi function name from any string (letters, digits, single underscores)."""
+    clean = re.sub(r"[^A-Za-z0-9]+", "_", str(name)).strip("_")
+    clean = clean if clean and clean[0].isalpha() else f"f_{clean}"
+    return clean if clean not in ("null", "jac", "hess") else f"{clean}_fun"
+
+
 def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
                  opts: dict | None = None) -> JaxCallback:
     """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function.
@@ -199,4 +207,4 @@ def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
     the process (see the module docstring).
     """
     kernels = _Kernels(f, n_in, 1 if batch is None else batch)
-    return _keep(JaxCallback(name, kernels, 0, opts))
+    return _keep(JaxCallback(casadi_name(name), kernels, 0, opts))

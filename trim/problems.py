@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .bridge import jax_function
+from .bridge import casadi_name, jax_function
 from .model import TrimModel
 
 __all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict"]
@@ -135,7 +135,7 @@ class _TrimNLP:
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.hessian_approximation": hessian, "ipopt.max_iter": 200,
                 "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
-        self.solver = ca.nlpsol(f"trim_{model.name}", "ipopt", nlp, opts)
+        self.solver = ca.nlpsol(casadi_name(f"trim_{model.name}"), "ipopt", nlp, opts)
         self.n_g = len(g)
 
     def guesses(self, speed):

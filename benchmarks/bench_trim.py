@@ -1,0 +1,88 @@
+"""Cost of the optimisation problems with a trained PIML-A surrogate; prints a table.
+
+    python benchmarks/bench_trim.py [--steps 400] [--speeds 0:45:1] [--tilts 0:110:2] [--nodes 60]
+
+PIML-A is trained on the bundled trim dataset's train rows (hover-rotor RPM sampled 0-6000, so it
+can trim from hover to cruise). Then, with the surrogate:
+- one trim point (after the first, which compiles),
+- the transition corridor on the grid (default 46 x 56: 1 m/s, 2 deg),
+- the minimum-energy transition with the given number of nodes.
+The low-fidelity model's trim point is timed in the same run as a baseline.
+
+Targets (issue 4, 2-core CPU): corridor 46 x 56 under 2 minutes, 60-node transition under 60 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+
+import jax
+import numpy as np
+
+import vtol_aero
+from trim import TrimModel, corridor, solve_trim, transition
+from vtol_aero.data import bundled
+from vtol_aero.paper import PAPER_INPUTS
+from vtol_aero.training import TrainConfig, train
+
+
+def grid(text):
+    lo, hi, step = (float(v) for v in text.split(":"))
+    return np.arange(lo, hi + 0.5 * step, step)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--speeds", default="0:45:1")
+    ap.add_argument("--tilts", default="0:110:2")
+    ap.add_argument("--nodes", type=int, default=60)
+    args = ap.parse_args()
+    rows = []
+    ds = bundled("trim")
+    tr = ds.part("train")
+    t0 = time.perf_counter()
+    sur, hist = train("piml-a", tr.inputs, tr.columns(ds.output_names),
+                      tc=TrainConfig(steps=args.steps), progress=False)
+    rows.append(("train PIML-A on trim data", f"{time.perf_counter() - t0:.0f} s",
+                 f"{len(tr)} rows, {hist.stopped}"))
+    box = {k: (float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max()))
+           for i, k in enumerate(PAPER_INPUTS)}
+    model = TrimModel.from_surrogate(sur, box, name="piml-a")
+    lowfi = TrimModel.lowfi()
+    for name, m in (("lowfi", lowfi), ("piml-a", model)):
+        solve_trim(m, 20.0)
+        t0 = time.perf_counter()
+        r = solve_trim(m, 21.0)
+        rows.append((f"one trim point ({name})", f"{(time.perf_counter() - t0) * 1e3:.0f} ms",
+                     f"{r.status}, {r.iterations} iterations over the starts"))
+    speeds, tilts = grid(args.speeds), grid(args.tilts)
+    res = corridor(model, speeds, tilts, progress=False)
+    n = res.feasible.size
+    rows.append((f"corridor {len(speeds)} x {len(tilts)} (piml-a)", f"{res.time_s:.0f} s",
+                 f"{res.time_s / n * 1e3:.0f} ms/point, {int(res.feasible.sum())} of {n} "
+                 "feasible; target < 120 s"))
+    t0 = time.perf_counter()
+    tr_res = transition(model, nodes=args.nodes)
+    rows.append((f"transition {args.nodes} nodes (piml-a)", f"{time.perf_counter() - t0:.0f} s",
+                 f"solve {tr_res.solve_time_s:.0f} s; {tr_res.message}; target < 60 s"))
+    ranges = res.speed_range()
+    print(f"\nvtol-aero trim benchmark - {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, jax {jax.__version__}, vtol-aero {vtol_aero.__version__}\n")
+    w = max(len(r[0]) for r in rows)
+    print(f"{'case':{w}s}  {'time':>9s}  note")
+    print("-" * (w + 60))
+    for name, t, note in rows:
+        print(f"{name:{w}s}  {t:>9s}  {note}")
+    print("\ncorridor speed range per tilt (piml-a):")
+    for tilt, lo, hi in ranges[:: max(1, len(ranges) // 12)]:
+        print(f"  tilt {tilt:5.1f} deg: " + ("closed" if math.isnan(lo) else f"{lo:g}-{hi:g} m/s"))
+
+
+if __name__ == "__main__":
+    main()
