@@ -26,7 +26,6 @@ import numpy as np
 import vtol_aero
 from trim import TrimModel, corridor, solve_trim, transition
 from vtol_aero.data import bundled
-from vtol_aero.paper import PAPER_INPUTS
 from vtol_aero.training import TrainConfig, train
 
 
@@ -51,8 +50,7 @@ def main():
                       tc=TrainConfig(steps=args.steps), progress=False)
     rows.append(("train PIML-A on trim data", f"{time.perf_counter() - t0:.0f} s",
                  f"{len(tr)} rows, {hist.stopped}"))
-    box = {k: (float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max()))
-           for i, k in enumerate(PAPER_INPUTS)}
+    box = dict(ds.bounds)  # the dataset's declared sampling box (what vtol-aero train records)
     model = TrimModel.from_surrogate(sur, box, name="piml-a")
     lowfi = TrimModel.lowfi()
     for name, m in (("lowfi", lowfi), ("piml-a", model)):

@@ -228,3 +228,13 @@ def test_trim_with_a_saved_surrogate_stays_in_its_training_box(tmp_path):
         assert box[k][0] - 1e-9 <= r.inputs[i] <= box[k][1] + 1e-9
     far = solve_trim(model, box["speed"][1] + 5.0)
     assert far.status == "outside_trusted_box"
+
+
+def test_asymmetric_trim_balances_lateral_loads(lowfi):
+    r = solve_trim(lowfi, 30.0, asymmetric=True, fixed={"rpm_hover": 0.0})
+    assert r.ok, r.message
+    assert {"side force", "rolling moment", "yawing moment"} <= set(r.residuals)
+    assert max(abs(v) for v in r.residuals.values()) < 1e-6
+    sym = solve_trim(lowfi, 30.0, fixed={"rpm_hover": 0.0})
+    # the aircraft is mirror-symmetric: the asymmetric optimum needs no more power
+    assert r.power_W <= sym.power_W * (1 + 1e-4)

@@ -134,7 +134,7 @@ class _TrimNLP:
         nlp = {"x": u, "p": p, "f": power + reg, "g": ca.vertcat(*g)}
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.hessian_approximation": hessian, "ipopt.max_iter": 200,
-                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
+                "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
         self.solver = ca.nlpsol(casadi_name(f"trim_{model.name}"), "ipopt", nlp, opts)
         self.n_g = len(g)
 
@@ -219,14 +219,15 @@ def _describe(nlp: _TrimNLP, u, res, fixed=()):
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
-               cg=None) -> TrimResult:
+               cg=None, max_starts: int | None = None) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
     controls for the asymmetric problem). ``x0`` gives an initial guess in the same names.
     ``mass`` [kg] and ``cg`` [m, (3,)] override the aircraft file's (the NLP takes them as
-    parameters, so a mass / cg sweep reuses one compiled solver). Infeasible requests and speeds
-    outside the trusted box come back as a status, never raise.
+    parameters, so a mass / cg sweep reuses one compiled solver). ``max_starts`` limits how many
+    initial guesses are tried (``x0`` first, then hover-, transition- and cruise-like ones).
+    Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
     ac = model.aircraft
@@ -255,12 +256,19 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                               f"{nlp.hi[j]:g}]; not solved.", x, controls_dict(model, x),
                               float("nan"), {}, {})
     starts = nlp.guesses(speed)
+    if asymmetric:  # the symmetric optimum is a good start (and a feasible point) for this one
+        fixed_sym = {k: v for k, v in fixed.items() if k in _SYM}
+        sym = solve_trim(model, speed, flight_path_angle, fixed=fixed_sym, hessian=hessian,
+                         tol=tol, mass=mass, cg=cg)
+        if sym.ok:
+            xs = sym.inputs
+            starts.insert(0, np.array([xs[1], xs[2], xs[3], xs[4], xs[5], xs[6], xs[7]]))
     if x0:
         starts.insert(0, np.array([x0.get(n, s) for n, s in zip(nlp.names, starts[0])]))
     best = None
     iters = 0
     t_total = 0.0
-    for start in starts:
+    for start in starts[:max_starts]:
         u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props)
         iters += int(st.get("iter_count", 0))
         t_total += dt
@@ -333,7 +341,9 @@ class CorridorResult:
 
 def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
              progress: bool = True) -> CorridorResult:
-    """Trimmed level flight on a (tilt, speed) grid, warm-started along each tilt row.
+    """Trimmed level flight on a (tilt, speed) grid: :func:`solve_trim` point by point with the
+    model's one compiled trim NLP, warm-started from the neighbouring speed along each tilt row
+    (plus one cold guess where that fails).
 
     ``hover_rotors=False`` keeps the hover rotors stopped (the wing-borne corridor).
     """
@@ -353,7 +363,9 @@ def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
             fixed = {"tilt_deg": float(tilt)}
             if not hover_rotors:
                 fixed["rpm_hover"] = float(max(0.0, model.box["rpm_hover"][0]))
-            r = solve_trim(model, float(v), fixed=fixed, x0=warm)
+            # warm start from the neighbour, plus one cold guess if that fails
+            r = solve_trim(model, float(v), fixed=fixed, x0=warm,
+                           max_starts=2 if warm else None)
             if r.ok:
                 feas[i, j] = True
                 x = r.inputs
@@ -369,3 +381,4 @@ def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
     return CorridorResult(speeds, tilts, feas, arrays["power"], arrays["alpha"], arrays["rpm_t"],
                           arrays["rpm_h"], arrays["elev"], limit.astype(str),
                           time.perf_counter() - t0)
+

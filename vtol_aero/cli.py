@@ -267,8 +267,14 @@ def cmd_train(args) -> int:
                          time_budget_s=args.time_budget)
         sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
         out = Path(args.out) / f"member-{k}" if members > 1 else Path(args.out)
-        box = {k: [float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())]
-               for i, k in enumerate(PAPER_INPUTS)}
+        # trusted box: the dataset's declared sampling bounds, narrowed to the rows' range
+        # where the rows do not reach them
+        box = {}
+        for i, k in enumerate(PAPER_INPUTS):
+            lo, hi = float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())
+            dlo, dhi = ds.bounds.get(k, (lo, hi))
+            span = max(dhi - dlo, 1e-12)
+            box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
         save_model(sur, out, hist, extra={"data": {"source": ds.source, "rows": len(tr),
                                                    "header": ds.header},
                                           "trusted_box": box,
