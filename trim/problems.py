@@ -56,6 +56,7 @@ class TrimResult:
     time_s: float = 0.0
     active_bounds: list = field(default_factory=list)
     limit: str = ""  # the limit that blocks an infeasible point
+    multipliers: tuple | None = field(default=None, repr=False)  # IPOPT's (lam_x, lam_g)
 
     @property
     def ok(self) -> bool:
@@ -135,8 +136,28 @@ class _TrimNLP:
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.hessian_approximation": hessian, "ipopt.max_iter": 200,
                 "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
-        self.solver = ca.nlpsol(casadi_name(f"trim_{model.name}"), "ipopt", nlp, opts)
+        self._nlp, self._opts = nlp, opts
+        self._solvers: dict = {}
+        self.solver = self.get_solver(False, None)
         self.n_g = len(g)
+
+    def get_solver(self, warm: bool, max_iter: int | None):
+        """IPOPT on this NLP: cold, or warm-started from a neighbour's primal and dual solution,
+        optionally with a lower iteration cap (corridor sweeps); built once each."""
+        key = (warm, max_iter)
+        if key not in self._solvers:
+            opts = dict(self._opts)
+            if warm:
+                opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                             "ipopt.warm_start_bound_push": 1e-9,
+                             "ipopt.warm_start_mult_bound_push": 1e-9,
+                             "ipopt.warm_start_slack_bound_push": 1e-9})
+            if max_iter:
+                opts["ipopt.max_iter"] = int(max_iter)
+            name = casadi_name(f"trim_{self.model.name}_{'warm' if warm else 'cold'}_"
+                               f"{max_iter or 'x'}")
+            self._solvers[key] = ca.nlpsol(name, "ipopt", self._nlp, opts)
+        return self._solvers[key]
 
     def guesses(self, speed):
         """Initial guesses in physical units: hover-like, transition-like and cruise-like."""
@@ -151,7 +172,7 @@ class _TrimNLP:
         order = [hover, mid, cruise] if speed < 12 else [cruise, mid, hover]
         return [np.array([gs[n] for n in self.names]) for gs in order]
 
-    def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props):
+    def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props, lam=None, max_iter=None):
         lbx = np.zeros(len(self.names))
         ubx = np.ones(len(self.names))
         for n, v in fixed.items():
@@ -159,8 +180,13 @@ class _TrimNLP:
             lbx[j] = ubx[j] = (v - self.lo[j]) / self.width[j]
         u0 = np.clip((x0_phys - self.lo) / self.width, lbx, ubx)
         t0 = time.perf_counter()
-        sol = self.solver(x0=u0, p=[speed, gamma, *mass_props], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
-        st = self.solver.stats()
+        args = dict(x0=u0, p=[speed, gamma, *mass_props], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        solver = self.get_solver(lam is not None, max_iter)
+        if lam is not None:
+            args.update(lam_x0=lam[0], lam_g0=lam[1])
+        sol = solver(**args)
+        st = dict(solver.stats())
+        st["lam"] = (sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
         u = np.clip(sol["x"].full().ravel(), lbx, ubx)  # IPOPT relaxes bounds by ~1e-8
         return u, st, time.perf_counter() - t0
 
@@ -219,14 +245,16 @@ def _describe(nlp: _TrimNLP, u, res, fixed=()):
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
-               cg=None, max_starts: int | None = None) -> TrimResult:
+               cg=None, max_starts: int | None = None,
+               max_iter: int | None = None) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
     controls for the asymmetric problem). ``x0`` gives an initial guess in the same names.
     ``mass`` [kg] and ``cg`` [m, (3,)] override the aircraft file's (the NLP takes them as
     parameters, so a mass / cg sweep reuses one compiled solver). ``max_starts`` limits how many
-    initial guesses are tried (``x0`` first, then hover-, transition- and cruise-like ones).
+    initial guesses are tried (``x0`` first, then hover-, transition- and cruise-like ones) and
+    ``max_iter`` caps IPOPT's iterations per start (default 200).
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
@@ -256,6 +284,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                               f"{nlp.hi[j]:g}]; not solved.", x, controls_dict(model, x),
                               float("nan"), {}, {})
     starts = nlp.guesses(speed)
+    lam0 = (x0 or {}).get("_multipliers")
     if asymmetric:  # the symmetric optimum is a good start (and a feasible point) for this one
         fixed_sym = {k: v for k, v in fixed.items() if k in _SYM}
         sym = solve_trim(model, speed, flight_path_angle, fixed=fixed_sym, hessian=hessian,
@@ -265,11 +294,12 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
             starts.insert(0, np.array([xs[1], xs[2], xs[3], xs[4], xs[5], xs[6], xs[7]]))
     if x0:
         starts.insert(0, np.array([x0.get(n, s) for n, s in zip(nlp.names, starts[0])]))
+    lams = [lam0 if (x0 and k == 0) else None for k in range(len(starts))]
     best = None
     iters = 0
     t_total = 0.0
-    for start in starts[:max_starts]:
-        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props)
+    for start, lam in list(zip(starts, lams))[:max_starts]:
+        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter)
         iters += int(st.get("iter_count", 0))
         t_total += dt
         x = nlp.inputs(u, speed)
@@ -282,6 +312,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         if ok and x0:
             break  # a warm start that works is kept (corridor sweeps)
     ok, _, u, x, res, out, st = best
+    multipliers = st.get("lam")
     active, worst = _describe(nlp, u, res, fixed)
     if ok:
         status = "trimmed"
@@ -301,7 +332,8 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     return TrimResult(speed=float(speed), flight_path_angle_deg=gamma_deg, status=status,
                       message=msg, inputs=x, controls=controls_dict(model, x),
                       power_W=float(out["power"]), residuals=res, outputs=out,
-                      iterations=iters, time_s=t_total, active_bounds=active, limit=limit)
+                      iterations=iters, time_s=t_total, active_bounds=active, limit=limit,
+                      multipliers=multipliers)
 
 
 @dataclass
@@ -364,13 +396,15 @@ def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
             if not hover_rotors:
                 fixed["rpm_hover"] = float(max(0.0, model.box["rpm_hover"][0]))
             # warm start from the neighbour, plus one cold guess if that fails
+            # (capped at 60 iterations warm, 100 cold: a feasible trim converges in far fewer,
+            # and an infeasible cell would otherwise spend IPOPT's full budget on every start)
             r = solve_trim(model, float(v), fixed=fixed, x0=warm,
-                           max_starts=2 if warm else None)
+                           max_starts=2 if warm else None, max_iter=60 if warm else 100)
             if r.ok:
                 feas[i, j] = True
                 x = r.inputs
                 warm = {"alpha_deg": x[1], "rpm_tilt": x[2], "tilt_deg": x[4],
-                        "elevator_deg": x[6], "rpm_hover": x[7]}
+                        "elevator_deg": x[6], "rpm_hover": x[7], "_multipliers": r.multipliers}
                 for key, val in zip(("power", "alpha", "rpm_t", "rpm_h", "elev"),
                                     (r.power_W, x[1], x[2], x[7], x[6])):
                     arrays[key][i, j] = val
