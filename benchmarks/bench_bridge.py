@@ -29,22 +29,10 @@ import casadi as ca
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import timeit
 
 import vtol_aero  # noqa: F401  (float64)
 from trim.bridge import jax_function
-
-
-def timeit(fn, repeat=50, min_time=0.3):
-    fn()
-    ts = []
-    t_end = time.perf_counter() + min_time
-    while len(ts) < repeat or time.perf_counter() < t_end:
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-        if len(ts) > 5000:
-            break
-    return float(np.median(ts))
 
 
 def ann_params(seed=0, sizes=(3, 32, 32, 2)):

@@ -20,25 +20,12 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+from _timing import timeit
 
 import vtol_aero
 from vtol_aero.lattice import build_lattice_geometry
 from vtol_aero.paper import paper_function
 from vtol_aero.vlm import build_vortex_lattice, panel_forces, solve_circulation
-
-
-def timeit(fn, repeat=20, min_time=0.5):
-    fn()  # warm
-    times = []
-    t_end = time.perf_counter() + min_time
-    while len(times) < repeat or time.perf_counter() < t_end:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-        if len(times) > 2000:
-            break
-    return float(np.median(times))
 
 
 def block(x):

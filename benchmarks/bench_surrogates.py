@@ -18,23 +18,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import timeit
 
 import vtol_aero
 from vtol_aero.data import bundled
 from vtol_aero.training import TrainConfig, train
-
-
-def timeit(fn, repeat=30, min_time=0.5):
-    fn()
-    times = []
-    t_end = time.perf_counter() + min_time
-    while len(times) < repeat or time.perf_counter() < t_end:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-        if len(times) > 2000:
-            break
-    return float(np.median(times))
 
 
 def main():

@@ -25,8 +25,8 @@ import numpy as np
 
 from .aircraft import Air, Rotor
 
-__all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "solve_rotor", "section_polar",
-           "blade_element_loads"]
+__all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "stack_rotor_params",
+           "solve_rotor", "section_polar", "blade_element_loads"]
 
 _N_SCAN = 32  # bracket scan points per station
 _N_BISECT = 8  # bisection halvings after the scan (bracket ~ 0.1 rad / 2**8 ~ 4e-4 rad)
@@ -90,6 +90,14 @@ def build_rotor_params(rotor: Rotor, n_stations: int = 16) -> RotorParams:
         cl_min=f(s.cl_min), cl_max=f(s.cl_max), cd0=f(s.cd0), cd2=f(s.cd2), cl_cd0=f(s.cl_cd0),
         re_ref=f(s.re_ref), re_exp=f(s.re_exp),
     )
+
+
+def stack_rotor_params(rotors, n_stations: int = 16) -> RotorParams | None:
+    """Every rotor's :class:`RotorParams`, stacked along a leading rotor axis (None if none)."""
+    if not rotors:
+        return None
+    params = [build_rotor_params(r, n_stations) for r in rotors]
+    return jax.tree.map(lambda *x: jnp.stack(x), *params)
 
 
 def _softplus(x, w):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .aircraft import Aircraft, load_aircraft
-from .bemt import RotorParams, build_rotor_params, solve_rotor
+from .bemt import RotorParams, solve_rotor, stack_rotor_params
 from .lattice import LatticeGeometry, build_lattice_geometry
 from .slipstream import slipstream_velocity
 from .vlm import VortexLattice, build_vortex_lattice, panel_forces, solve_circulation
@@ -123,11 +123,7 @@ class LowFidelityModel(eqx.Module):
             self.geometry = None
             self.vlm = None
         rotors = aircraft.rotors
-        if rotors:
-            params = [build_rotor_params(r, n_stations) for r in rotors]
-            self.rotor_params = jax.tree.map(lambda *x: jnp.stack(x), *params)
-        else:
-            self.rotor_params = None
+        self.rotor_params = stack_rotor_params(rotors, n_stations)
         n = len(rotors)
         self.hub = jnp.asarray(np.array([r.hub for r in rotors]).reshape(n, 3))
         self.axis0 = jnp.asarray(np.array([r.axis for r in rotors]).reshape(n, 3))

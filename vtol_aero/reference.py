@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .aircraft import Aircraft, load_aircraft
-from .bemt import RotorParams, _omega_floor, build_rotor_params, solve_rotor
+from .bemt import RotorParams, _omega_floor, solve_rotor, stack_rotor_params
 from .lattice import LatticeGeometry, build_lattice_geometry
 from .model import Loads, LowFidelityModel, OperatingPoint, RotorState
 from .slipstream import EDGE, contraction_ratio
@@ -272,11 +272,7 @@ class ReferenceModel(eqx.Module):
             self.strip_span = jnp.zeros((0, 3))
             self.strip_ar = jnp.zeros((0,))
         rotors = aircraft.rotors
-        if rotors:
-            params = [build_rotor_params(r, n_stations) for r in rotors]
-            self.rotor_params = jax.tree.map(lambda *x: jnp.stack(x), *params)
-        else:
-            self.rotor_params = None
+        self.rotor_params = stack_rotor_params(rotors, n_stations)
         area, pitch = [], []
         for r in rotors:
             x = np.linspace(r.r_over_R[0], 1.0, 50)

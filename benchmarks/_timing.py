@@ -1,0 +1,22 @@
+"""Shared timing helper of the benchmark scripts."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def timeit(fn, repeat=20, min_time=0.5, max_runs=2000):
+    """Median wall time of ``fn()`` [s] after one warm-up call, over at least ``repeat`` runs and
+    ``min_time`` seconds (at most ``max_runs``)."""
+    fn()
+    times = []
+    t_end = time.perf_counter() + min_time
+    while len(times) < repeat or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+        if len(times) >= max_runs:
+            break
+    return float(np.median(times))
