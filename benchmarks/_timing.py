@@ -1,4 +1,4 @@
-"""Shared timing helper of the benchmark scripts."""
+"""Shared timing and table helpers of the benchmark scripts."""
 
 from __future__ import annotations
 
@@ -20,3 +20,12 @@ def timeit(fn, repeat=20, min_time=0.5, max_runs=2000):
         if len(times) >= max_runs:
             break
     return float(np.median(times))
+
+
+def print_table(rows, time_width=12, rule_extra=40):
+    """Print (case, time, note) rows as an aligned table."""
+    w = max(len(r[0]) for r in rows)
+    print(f"{'case':{w}s}  {'time':>{time_width}s}  note")
+    print("-" * (w + rule_extra))
+    for name, t, note in rows:
+        print(f"{name:{w}s}  {t:>{time_width}s}  {note}")

@@ -29,7 +29,7 @@ import casadi as ca
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import timeit
+from _timing import print_table, timeit
 
 import vtol_aero  # noqa: F401  (float64)
 from trim.bridge import jax_function
@@ -140,11 +140,7 @@ def main():
 
     print(f"\nvtol-aero bridge benchmark - {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, jax {jax.__version__}, casadi {ca.__version__}\n")
-    w = max(len(r[0]) for r in rows)
-    print(f"{'case':{w}s}  {'time':>12s}  note")
-    print("-" * (w + 50))
-    for name, tm, note in rows:
-        print(f"{name:{w}s}  {tm:>12s}  {note}")
+    print_table(rows, 12, 50)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import time
 
 import jax
 import jax.numpy as jnp
-from _timing import timeit
+from _timing import print_table, timeit
 
 import vtol_aero
 from vtol_aero.lattice import build_lattice_geometry
@@ -156,11 +156,7 @@ def main():
     cpu = platform.processor() or platform.machine()
     print(f"\nvtol-aero {vtol_aero.__version__} low-fidelity benchmark - {cpu}, "
           f"{os.cpu_count()} CPUs, jax {jax.__version__}\n")
-    w = max(len(r[0]) for r in rows)
-    print(f"{'case':{w}s}  {'time':>12s}  note")
-    print("-" * (w + 40))
-    for name, t, note in rows:
-        print(f"{name:{w}s}  {t:>12s}  {note}")
+    print_table(rows, 12, 40)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ import time
 
 import jax
 import numpy as np
+from _timing import print_table
 
 import vtol_aero
 from trim import TrimModel, corridor, solve_trim, transition
@@ -72,11 +73,7 @@ def main():
     ranges = res.speed_range()
     print(f"\nvtol-aero trim benchmark - {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, jax {jax.__version__}, vtol-aero {vtol_aero.__version__}\n")
-    w = max(len(r[0]) for r in rows)
-    print(f"{'case':{w}s}  {'time':>9s}  note")
-    print("-" * (w + 60))
-    for name, t, note in rows:
-        print(f"{name:{w}s}  {t:>9s}  {note}")
+    print_table(rows, 9, 60)
     print("\ncorridor speed range per tilt (piml-a):")
     for tilt, lo, hi in ranges[:: max(1, len(ranges) // 12)]:
         print(f"  tilt {tilt:5.1f} deg: " + ("closed" if math.isnan(lo) else f"{lo:g}-{hi:g} m/s"))

@@ -182,7 +182,6 @@ class LowFidelityModel(eqx.Module):
         """Airframe stage: lattice loads in the rotors' slipstreams plus the rotors' own loads."""
         rho = self.rho
         u_inf = self.freestream(op)
-        drag_dir, lift_dir, side_dir = _wind_axes(op.alpha, op.beta)
         axes = self.rotor_axes(op.tilt)
         ref = self.ref_point
 
@@ -363,15 +362,21 @@ class LowFidelityModel(eqx.Module):
                  deflect_deg=None) -> Loads:
         """Validate user inputs and evaluate (batched if any input is an array)."""
         op = self.operating_point(speed, alpha_deg, beta_deg, rpm, tilt_deg, deflect_deg)
-        if op.speed.ndim == 0:
-            return _evaluate_one(self, op)
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[op.speed.ndim:]), op)
-        out = _evaluate_batch(self, flat)
-        return jax.tree.map(lambda x: x.reshape(op.speed.shape + x.shape[1:]), out)
+        return evaluate_batched(self, op, _evaluate_one, _evaluate_batch)
 
     def bemt_residual(self, op: OperatingPoint) -> jax.Array:
         """Largest normalised BEMT residual per rotor (a convergence check; ~1e-12 when solved)."""
         return _residual_one(self, op)
+
+
+def evaluate_batched(model, op: OperatingPoint, one, batch):
+    """``one(model, op)`` for a scalar operating point, else ``batch`` over its flattened batch
+    axes, reshaped back (shared by the low-fidelity and the reference model)."""
+    if op.speed.ndim == 0:
+        return one(model, op)
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[op.speed.ndim:]), op)
+    out = batch(model, flat)
+    return jax.tree.map(lambda x: x.reshape(op.speed.shape + x.shape[1:]), out)
 
 
 @eqx.filter_jit

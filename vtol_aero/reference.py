@@ -39,9 +39,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .aircraft import Aircraft, load_aircraft
-from .bemt import RotorParams, _omega_floor, solve_rotor, stack_rotor_params
+from .bemt import RotorParams, _omega_floor, _softplus, solve_rotor, stack_rotor_params
 from .lattice import LatticeGeometry, build_lattice_geometry
-from .model import Loads, LowFidelityModel, OperatingPoint, RotorState
+from .model import Loads, LowFidelityModel, OperatingPoint, RotorState, evaluate_batched
 from .slipstream import EDGE, contraction_ratio
 from .vlm import (
     VortexLattice,
@@ -70,10 +70,6 @@ class ReferenceDiagnostics(NamedTuple):
     rotor_hub_moment: jax.Array  # (n_r, 3) hub moment from the thrust asymmetry [N m]
     body_force: jax.Array  # (3,) parasite drag of bodies and stopped rotors [N]
     alpha_effective: jax.Array  # (n_strip,) effective section angle [rad]
-
-
-def _softplus(x, w):
-    return w * jnp.logaddexp(0.0, x / w)
 
 
 def section_polar_nonlinear(alpha, cl_max, cd0, cd2, aspect_ratio):
@@ -461,11 +457,7 @@ class ReferenceModel(eqx.Module):
                  deflect_deg=None) -> tuple[Loads, ReferenceDiagnostics]:
         """Validate user inputs and evaluate (batched if any input is an array)."""
         op = self.operating_point(speed, alpha_deg, beta_deg, rpm, tilt_deg, deflect_deg)
-        if op.speed.ndim == 0:
-            return _ref_one(self, op)
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[op.speed.ndim:]), op)
-        out = _ref_batch(self, flat)
-        return jax.tree.map(lambda x: x.reshape(op.speed.shape + x.shape[1:]), out)
+        return evaluate_batched(self, op, _ref_one, _ref_batch)
 
 
 @eqx.filter_jit
