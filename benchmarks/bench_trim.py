@@ -1,12 +1,16 @@
 """Cost of the optimisation problems with a trained PIML-A surrogate; prints a table.
 
     python benchmarks/bench_trim.py [--steps 400] [--speeds 0:45:1] [--tilts 0:110:2] [--nodes 60]
+                                    [--workers 2] [--baseline]
 
 PIML-A is trained on the bundled trim dataset's train rows (hover-rotor RPM sampled 0-6000, so it
 can trim from hover to cruise). Then, with the surrogate:
 - one trim point (after the first, which compiles),
-- the transition corridor on the grid (default 46 x 56: 1 m/s, 2 deg),
-- the minimum-energy transition with the given number of nodes.
+- the transition corridor on the grid (default 46 x 56: 1 m/s, 2 deg), elastic cells, rows shared
+  by ``--workers`` processes (their start-up and compilation included in the time); with
+  ``--baseline`` also the same grid in this one process with the plain NLP (the first version),
+- the minimum-energy transition with the given number of nodes, its initial guess from that
+  corridor.
 The low-fidelity model's trim point is timed in the same run as a baseline.
 
 Targets (issue 4, 2-core CPU): corridor 46 x 56 under 2 minutes, 60-node transition under 60 s.
@@ -35,13 +39,15 @@ def grid(text):
     return np.arange(lo, hi + 0.5 * step, step)
 
 
-def main():
+def main():  # the corridor's workers are spawned: keep the __main__ guard below
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--speeds", default="0:45:1")
     ap.add_argument("--tilts", default="0:110:2")
     ap.add_argument("--nodes", type=int, default=60)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--baseline", action="store_true")
     args = ap.parse_args()
     rows = []
     ds = bundled("trim")
@@ -61,13 +67,19 @@ def main():
         rows.append((f"one trim point ({name})", f"{(time.perf_counter() - t0) * 1e3:.0f} ms",
                      f"{r.status}, {r.iterations} iterations over the starts"))
     speeds, tilts = grid(args.speeds), grid(args.tilts)
-    res = corridor(model, speeds, tilts, progress=False)
+    res = corridor(model, speeds, tilts, progress=False, workers=args.workers)
     n = res.feasible.size
-    rows.append((f"corridor {len(speeds)} x {len(tilts)} (piml-a)", f"{res.time_s:.0f} s",
-                 f"{res.time_s / n * 1e3:.0f} ms/point, {int(res.feasible.sum())} of {n} "
-                 "feasible; target < 120 s"))
+    rows.append((f"corridor {len(speeds)} x {len(tilts)} (piml-a), {args.workers} workers",
+                 f"{res.time_s:.0f} s", f"{res.time_s / n * 1e3:.0f} ms/point, "
+                 f"{int(res.feasible.sum())} of {n} feasible; target < 120 s"))
+    if args.baseline:
+        base = corridor(model, speeds, tilts, progress=False, workers=1, elastic=False)
+        same = int((base.feasible == res.feasible).sum())
+        rows.append(("  baseline: 1 process, plain NLP", f"{base.time_s:.0f} s",
+                     f"{base.time_s / res.time_s:.2f}x the time; {int(base.feasible.sum())} "
+                     f"feasible; {same} of {n} cells agree"))
     t0 = time.perf_counter()
-    tr_res = transition(model, nodes=args.nodes)
+    tr_res = transition(model, nodes=args.nodes, corridor=res)
     rows.append((f"transition {args.nodes} nodes (piml-a)", f"{time.perf_counter() - t0:.0f} s",
                  f"solve {tr_res.solve_time_s:.0f} s; {tr_res.message}; target < 60 s"))
     ranges = res.speed_range()

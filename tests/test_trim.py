@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import vtol_aero
-from trim import TrimModel, corridor, jax_function, solve_trim
+from trim import CorridorResult, TrimModel, corridor, jax_function, solve_trim
 from trim.bridge import registry_size
 from vtol_aero.cli import main
 
@@ -158,6 +158,30 @@ def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
         assert math.isnan(lo) or lo <= hi
 
 
+def test_elastic_corridor_agrees_with_plain_ipopt_and_with_worker_processes(lowfi, tmp_path):
+    # the reference is IPOPT on the plain equality-constrained NLP (restoration phase and all):
+    # the elastic form must find the same cells feasible, at no more power (the problem is not
+    # convex: on this grid the plain NLP lands in a worse, hover-rotors-on optimum at 25-45
+    # m/s and tilt 45 deg, so equality is not expected everywhere)
+    speeds, tilts = [5.0, 15.0, 25.0, 35.0, 45.0], [0.0, 45.0, 90.0]
+    el = corridor(lowfi, speeds, tilts, progress=False)
+    plain = corridor(lowfi, speeds, tilts, progress=False, elastic=False)
+    assert (el.feasible == plain.feasible).all()
+    both = el.feasible
+    assert both.sum() >= 5
+    assert (el.power_W[both] <= plain.power_W[both] * (1 + 1e-4)).all()
+    assert np.isclose(el.power_W[both], plain.power_W[both], rtol=1e-4).mean() >= 0.75
+    # rows shared by two spawned processes give the same table as one process
+    par = corridor(lowfi, speeds, tilts, progress=False, workers=2)
+    assert (par.feasible == el.feasible).all()
+    assert np.allclose(par.power_W[both], el.power_W[both], rtol=1e-6)
+    assert (par.limit == el.limit).all()
+    el.to_csv(tmp_path / "c.csv")  # what 'vtol-aero transition --corridor' reads back
+    back = CorridorResult.from_csv(tmp_path / "c.csv")
+    assert (back.feasible == el.feasible).all() and (back.limit == el.limit).all()
+    assert np.allclose(back.power_W[both], el.power_W[both], rtol=1e-5)
+
+
 def test_cli_trim_json_re_evaluates_to_balance(tmp_path, capsys):
     out = tmp_path / "t.csv"
     assert main(["trim", "--speed", "30", "--json", "--out", str(out)]) == 0
@@ -238,3 +262,18 @@ def test_asymmetric_trim_balances_lateral_loads(lowfi):
     sym = solve_trim(lowfi, 30.0, fixed={"rpm_hover": 0.0})
     # the aircraft is mirror-symmetric: the asymmetric optimum needs no more power
     assert r.power_W <= sym.power_W * (1 + 1e-4)
+
+
+def test_cli_transition_from_a_corridor_guess_writes_plot_and_csv(tmp_path, capsys):
+    out = tmp_path / "tr.png"
+    code = main(["transition", "--final-speed", "20", "--nodes", "10", "--json", "-o", str(out)])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and doc["status"] == "optimal", doc["message"]
+    assert out.stat().st_size > 10_000
+    rows = np.genfromtxt(tmp_path / "tr.csv", delimiter=",", names=True)
+    assert rows["speed_mps"][0] < 1.0 and rows["speed_mps"][-1] == pytest.approx(20.0, abs=1e-3)
+    # energy in the JSON = trapezoidal integral of the CSV's power over its time column
+    assert np.trapezoid(rows["power_W"], rows["time_s"]) == pytest.approx(doc["energy_J"],
+                                                                          rel=1e-4)
+    assert main(["corridor", "--workers", "0"]) == 2
+    assert "--workers '0'" in capsys.readouterr().err

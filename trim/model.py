@@ -35,6 +35,8 @@ class TrimModel:
     box: dict[str, tuple[float, float]]
     aircraft: Aircraft
     cache: dict = field(default_factory=dict, repr=False)  # compiled solvers, one per problem
+    # how a worker process rebuilds this model: ("lowfi", Aircraft) or ("folder", path, aircraft)
+    origin: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self):
         missing = [o for o in ("CL", "CD", "Cm", "power") if o not in self.outputs]
@@ -62,7 +64,8 @@ class TrimModel:
     def lowfi(aircraft="default") -> TrimModel:
         """The low-fidelity physics itself."""
         m = LowFidelityModel(aircraft)
-        return TrimModel("lowfi", paper_function(m), OUTPUTS, dict(LOWFI_BOX), m.aircraft)
+        return TrimModel("lowfi", paper_function(m), OUTPUTS, dict(LOWFI_BOX), m.aircraft,
+                         origin=("lowfi", m.aircraft))
 
     @staticmethod
     def from_surrogate(sur, box: dict, aircraft=None, name: str | None = None) -> TrimModel:
@@ -86,5 +89,31 @@ class TrimModel:
                                  "records it.")
         ac = aircraft if isinstance(aircraft, Aircraft) else (
             load_aircraft(aircraft) if aircraft else None)
-        return TrimModel.from_surrogate(sur, {k: tuple(v) for k, v in box.items()}, ac,
-                                        name=Path(folder).name)
+        model = TrimModel.from_surrogate(sur, {k: tuple(v) for k, v in box.items()}, ac,
+                                         name=Path(folder).name)
+        model.origin = ("folder", str(folder), model.aircraft)
+        return model
+
+    def portable(self, scratch) -> tuple:
+        """A picklable recipe that rebuilds this model in another process (see :func:`rebuild`).
+        A surrogate that was never saved is written to the folder ``scratch`` first."""
+        if self.origin is not None:
+            return self.origin
+        if not hasattr(self.fun, "config"):
+            raise ValueError(f"model {self.name!r} wraps a plain function, which worker "
+                             "processes cannot rebuild. Fix: use workers=1, or save the "
+                             "surrogate with vtol_aero.training.save_model and TrimModel.load it.")
+        from vtol_aero.training import save_model
+
+        folder = Path(scratch) / "model"
+        save_model(self.fun, folder, extra={"trusted_box": {k: list(v) for k, v in
+                                                            self.box.items()}},
+                   aircraft=self.aircraft)
+        return ("folder", str(folder), self.aircraft)
+
+    @staticmethod
+    def rebuild(origin: tuple) -> TrimModel:
+        """The model that :meth:`portable` describes."""
+        if origin[0] == "lowfi":
+            return TrimModel.lowfi(origin[1])
+        return TrimModel.load(origin[1], origin[2])

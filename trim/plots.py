@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -72,7 +74,8 @@ def plot_transition(res, path, title="transition", corridor=None):
     ax.set_ylabel("tilt [deg]")
     ax.legend(fontsize=7)
     axes.ravel()[8].axis("off")
-    axes.ravel()[8].text(0.0, 0.5, f"{res.message}\n\nduration {res.duration_s:.1f} s\n"
+    axes.ravel()[8].text(0.0, 0.5, f"{textwrap.fill(res.message, 48)}\n\n"
+                         f"duration {res.duration_s:.1f} s\n"
                          f"energy {res.energy_J / 1000:.1f} kJ\nmax |a| {res.max_accel_g:.2f} g",
                          fontsize=8, wrap=True)
     fig.suptitle(title)

@@ -18,6 +18,7 @@ reused (speed and flight-path angle are parameters, fixed controls enter as boun
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -30,6 +31,10 @@ from .model import TrimModel
 __all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict"]
 
 G = 9.80665
+# penalty weights of the elastic trim NLP [kW per unit residual, a fraction of the weight]: the
+# first is above the multipliers of ordinary trims; the second, tried where the first leaves a
+# residual, is above any (the least-violation point then names the limit that closes the cell)
+ELASTIC_WEIGHTS = (100.0, 1e4)
 _ANGLES = ("alpha_deg", "tilt_star_deg", "tilt_port_deg", "elevator_deg")
 # symmetric problem: the tilt rotors share RPM and tilt
 _SYM = ("alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg", "rpm_hover")
@@ -88,8 +93,9 @@ def controls_dict(model: TrimModel, x) -> dict:
 class _TrimNLP:
     """One compiled NLP per (model, symmetric/asymmetric)."""
 
-    def __init__(self, model: TrimModel, asymmetric: bool, hessian: str):
+    def __init__(self, model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False):
         self.model = model
+        self.elastic = elastic
         self.names = _ASYM if asymmetric else _SYM
         self.asym = asymmetric
         lo, hi = model.lo, model.hi
@@ -101,7 +107,8 @@ class _TrimNLP:
         self.hi = np.array([min(hi[i] for i in self.map[n]) for n in self.names])
         self.width = np.where(self.hi > self.lo, self.hi - self.lo, 1.0)
         u = ca.MX.sym("u", len(self.names))
-        p = ca.MX.sym("p", 5)  # speed [m/s], gamma [rad], weight [N], cg offset x, z [m]
+        # speed [m/s], gamma [rad], weight [N], cg offset x, z [m], elastic penalty weight
+        p = ca.MX.sym("p", 6)
         parts = [None] * 8
         parts[0] = p[0]
         for j, n in enumerate(self.names):
@@ -132,14 +139,24 @@ class _TrimNLP:
                     self.eq.append(label)
         power = o["power"] / 1000.0
         reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
-        nlp = {"x": u, "p": p, "f": power + reg, "g": ca.vertcat(*g)}
+        g = ca.vertcat(*g)
+        self.n_g = g.shape[0]
+        x_all, f = u, power + reg
+        if elastic:
+            # exact-penalty (elastic) form: g = s+ - s-, s >= 0, penalised by p[5] per unit (of
+            # weight) residual. Where the weight exceeds the multipliers |lambda_g|, a feasible
+            # trim is the same optimum; an infeasible cell converges in a few iterations to a
+            # least-violation point instead of ending in IPOPT's restoration phase.
+            s = ca.MX.sym("s", 2 * self.n_g)
+            g = g - s[: self.n_g] + s[self.n_g:]
+            x_all, f = ca.vertcat(u, s), f + p[5] * ca.sum1(s)
+        nlp = {"x": x_all, "p": p, "f": f, "g": g}
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.hessian_approximation": hessian, "ipopt.max_iter": 200,
                 "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
         self._nlp, self._opts = nlp, opts
         self._solvers: dict = {}
         self.solver = self.get_solver(False, None)
-        self.n_g = len(g)
 
     def get_solver(self, warm: bool, max_iter: int | None):
         """IPOPT on this NLP: cold, or warm-started from a neighbour's primal and dual solution,
@@ -155,7 +172,7 @@ class _TrimNLP:
             if max_iter:
                 opts["ipopt.max_iter"] = int(max_iter)
             name = casadi_name(f"trim_{self.model.name}_{'warm' if warm else 'cold'}_"
-                               f"{max_iter or 'x'}")
+                               f"{max_iter or 'x'}{'_elastic' if self.elastic else ''}")
             self._solvers[key] = ca.nlpsol(name, "ipopt", self._nlp, opts)
         return self._solvers[key]
 
@@ -172,23 +189,29 @@ class _TrimNLP:
         order = [hover, mid, cruise] if speed < 12 else [cruise, mid, hover]
         return [np.array([gs[n] for n in self.names]) for gs in order]
 
-    def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props, lam=None, max_iter=None):
-        lbx = np.zeros(len(self.names))
-        ubx = np.ones(len(self.names))
+    def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props, lam=None, max_iter=None,
+              weight=0.0):
+        n_u = len(self.names)
+        lbx = np.zeros(n_u)
+        ubx = np.ones(n_u)
         for n, v in fixed.items():
             j = self.names.index(n)
             lbx[j] = ubx[j] = (v - self.lo[j]) / self.width[j]
         u0 = np.clip((x0_phys - self.lo) / self.width, lbx, ubx)
+        if self.elastic:
+            n_s = 2 * self.n_g
+            lbx, ubx = np.r_[lbx, np.zeros(n_s)], np.r_[ubx, np.full(n_s, np.inf)]
+            u0 = np.r_[u0, np.zeros(n_s)]
         t0 = time.perf_counter()
-        args = dict(x0=u0, p=[speed, gamma, *mass_props], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        args = dict(x0=u0, p=[speed, gamma, *mass_props, weight], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
         solver = self.get_solver(lam is not None, max_iter)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         sol = solver(**args)
         st = dict(solver.stats())
         st["lam"] = (sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
-        u = np.clip(sol["x"].full().ravel(), lbx, ubx)  # IPOPT relaxes bounds by ~1e-8
-        return u, st, time.perf_counter() - t0
+        u = np.clip(sol["x"].full().ravel()[:n_u], lbx[:n_u], ubx[:n_u])  # IPOPT relaxes
+        return u, st, time.perf_counter() - t0  # bounds by ~1e-8
 
     def inputs(self, u, speed):
         x = np.zeros(8)
@@ -222,10 +245,10 @@ class _TrimNLP:
         return res, o
 
 
-def _nlp(model: TrimModel, asymmetric: bool, hessian: str) -> _TrimNLP:
-    key = ("trim", asymmetric, hessian)
+def _nlp(model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False) -> _TrimNLP:
+    key = ("trim", asymmetric, hessian, elastic)
     if key not in model.cache:
-        model.cache[key] = _TrimNLP(model, asymmetric, hessian)
+        model.cache[key] = _TrimNLP(model, asymmetric, hessian, elastic)
     return model.cache[key]
 
 
@@ -245,8 +268,8 @@ def _describe(nlp: _TrimNLP, u, res, fixed=()):
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
-               cg=None, max_starts: int | None = None,
-               max_iter: int | None = None) -> TrimResult:
+               cg=None, max_starts: int | None = None, max_iter: int | None = None,
+               elastic: bool = False) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
@@ -254,7 +277,9 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     ``mass`` [kg] and ``cg`` [m, (3,)] override the aircraft file's (the NLP takes them as
     parameters, so a mass / cg sweep reuses one compiled solver). ``max_starts`` limits how many
     initial guesses are tried (``x0`` first, then hover-, transition- and cruise-like ones) and
-    ``max_iter`` caps IPOPT's iterations per start (default 200).
+    ``max_iter`` caps IPOPT's iterations per start (default 200). ``elastic=True`` solves the
+    exact-penalty form (residuals as penalised slacks): the same optimum where a trim exists, and
+    a fast least-violation point where none does (what the corridor uses).
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
@@ -265,7 +290,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     mass_props = (m_kg * G, float(d[0]), float(d[2]))
     gamma_deg = math.degrees(flight_path_angle)
     lo_v, hi_v = model.box["speed"]
-    nlp = _nlp(model, asymmetric, hessian)
+    nlp = _nlp(model, asymmetric, hessian, elastic)
     if not (lo_v - 1e-9 <= speed <= hi_v + 1e-9):
         x = nlp.inputs(np.full(len(nlp.names), 0.5), speed)
         return TrimResult(speed, gamma_deg, "outside_trusted_box",
@@ -295,23 +320,39 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     if x0:
         starts.insert(0, np.array([x0.get(n, s) for n, s in zip(nlp.names, starts[0])]))
     lams = [lam0 if (x0 and k == 0) else None for k in range(len(starts))]
+
+    def attempt(start, lam, weight):
+        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter,
+                              weight)
+        x = nlp.inputs(u, speed)
+        res, out = nlp.residuals(x, flight_path_angle, mass_props)
+        worst = max(abs(v) for v in res.values())
+        ok = st.get("success", False) and worst < tol
+        return (ok, -out["power"] if ok else -worst, u, x, res, out, st, dt)
+
     best = None
     iters = 0
     t_total = 0.0
+    weights = ELASTIC_WEIGHTS if elastic else (0.0,)
     for start, lam in list(zip(starts, lams))[:max_starts]:
-        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter)
-        iters += int(st.get("iter_count", 0))
-        t_total += dt
-        x = nlp.inputs(u, speed)
-        res, out = nlp.residuals(x, flight_path_angle, mass_props)
-        ok = st.get("success", False) and max(abs(v) for v in res.values()) < tol
-        cand = (ok, -out["power"] if ok else -max(abs(v) for v in res.values()), u, x, res, out,
-                st)
+        cand = attempt(start, lam, weights[0])
+        iters += int(cand[6].get("iter_count", 0))
+        t_total += cand[7]
         if best is None or (cand[0], cand[1]) > (best[0], best[1]):
             best = cand
-        if ok and x0:
+        if cand[0] and x0:
             break  # a warm start that works is kept (corridor sweeps)
-    ok, _, u, x, res, out, st = best
+    for weight in weights[1:]:
+        if best[0]:
+            break
+        # the elastic form escalates its penalty weight where the first left a residual,
+        # from the least-violation point found so far
+        cand = attempt(nlp.lo + nlp.width * best[2], best[6]["lam"], weight)
+        iters += int(cand[6].get("iter_count", 0))
+        t_total += cand[7]
+        if (cand[0], cand[1]) > (best[0], best[1]) or not cand[0]:
+            best = cand  # the escalated point names the limits of an infeasible cell
+    ok, _, u, x, res, out, st, _ = best
     multipliers = st.get("lam")
     active, worst = _describe(nlp, u, res, fixed)
     if ok:
@@ -358,6 +399,40 @@ class CorridorResult:
                         float(v.max()) if v.size else math.nan))
         return out
 
+    @staticmethod
+    def from_csv(path) -> CorridorResult:
+        """Read a corridor written by :meth:`to_csv` (or ``vtol-aero corridor``)."""
+        import csv
+
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        need = {"speed_mps", "tilt_deg", "feasible", "power_W", "alpha_deg", "rpm_tilt",
+                "rpm_hover", "elevator_deg", "limit"}
+        if not rows or need - set(rows[0]):
+            missing = sorted(need - set(rows[0])) if rows else ["every row"]
+            raise ValueError(f"{path}: not a corridor CSV (missing {', '.join(missing)}). Fix: "
+                             "give a file written by 'vtol-aero corridor'.")
+        speeds = np.unique([float(r["speed_mps"]) for r in rows])
+        tilts = np.unique([float(r["tilt_deg"]) for r in rows])
+        if len(rows) != len(speeds) * len(tilts):
+            raise ValueError(f"{path}: {len(rows)} rows do not form a grid of {len(tilts)} tilts "
+                             f"x {len(speeds)} speeds. Fix: give an unedited corridor CSV.")
+        shape = (len(tilts), len(speeds))
+        cols = {k: np.full(shape, np.nan) for k in ("power_W", "alpha_deg", "rpm_tilt",
+                                                    "rpm_hover", "elevator_deg")}
+        feas = np.zeros(shape, bool)
+        limit = np.full(shape, "", dtype=object)
+        for r in rows:
+            i = int(np.searchsorted(tilts, float(r["tilt_deg"])))
+            j = int(np.searchsorted(speeds, float(r["speed_mps"])))
+            feas[i, j] = r["feasible"].strip() == "1"
+            limit[i, j] = r["limit"]
+            for k in cols:
+                cols[k][i, j] = float(r[k])
+        return CorridorResult(speeds, tilts, feas, cols["power_W"], cols["alpha_deg"],
+                              cols["rpm_tilt"], cols["rpm_hover"], cols["elevator_deg"],
+                              limit.astype(str))
+
     def to_csv(self, path):
         lines = ["speed_mps,tilt_deg,feasible,power_W,alpha_deg,rpm_tilt,rpm_hover,elevator_deg,"
                  "limit"]
@@ -371,48 +446,114 @@ class CorridorResult:
             fh.write("\n".join(lines) + "\n")
 
 
+_ROW_KEYS = ("power", "alpha", "rpm_t", "rpm_h", "elev")
+
+
+def _corridor_row(model: TrimModel, speeds, tilt: float, hover_rotors: bool, elastic: bool,
+                  on_cell=None) -> dict:
+    """One tilt row of the corridor, warm-started from speed to speed."""
+    n = len(speeds)
+    row = {"feasible": np.zeros(n, bool), "limit": [""] * n,
+           **{k: np.full(n, np.nan) for k in _ROW_KEYS}}
+    warm = None
+    for j, v in enumerate(speeds):
+        fixed = {"tilt_deg": float(tilt)}
+        if not hover_rotors:
+            fixed["rpm_hover"] = float(max(0.0, model.box["rpm_hover"][0]))
+        # warm start from the neighbour, plus one cold guess if that fails (capped at 60
+        # iterations warm, 100 cold: a feasible trim converges in far fewer)
+        r = solve_trim(model, float(v), fixed=fixed, x0=warm, max_starts=2 if warm else None,
+                       max_iter=60 if warm else 100, elastic=elastic)
+        if r.ok:
+            row["feasible"][j] = True
+            x = r.inputs
+            warm = {"alpha_deg": x[1], "rpm_tilt": x[2], "tilt_deg": x[4],
+                    "elevator_deg": x[6], "rpm_hover": x[7], "_multipliers": r.multipliers}
+            for key, val in zip(_ROW_KEYS, (r.power_W, x[1], x[2], x[7], x[6])):
+                row[key][j] = val
+        else:
+            row["limit"][j] = r.limit or r.status
+        if on_cell:
+            on_cell()
+    return row
+
+
+_WORKER: dict = {}  # per worker process: the rebuilt model and the row settings
+
+
+def _worker_init(origin, speeds, hover_rotors, elastic, cpus):
+    """Start of a corridor worker: pin it to one core (JAX's threads contend with IPOPT's on a
+    shared core: one pinned worker runs a row about 1.4x faster than an unpinned one), then
+    rebuild the model and compile its trim NLP once."""
+    try:
+        os.sched_setaffinity(0, {cpus.get_nowait()})
+    except Exception:  # no affinity on this platform, or more workers than cores
+        pass
+    model = TrimModel.rebuild(origin)
+    _WORKER.update(model=model, speeds=speeds, hover_rotors=hover_rotors, elastic=elastic)
+
+
+def _worker_row(tilt: float) -> dict:
+    w = _WORKER
+    return _corridor_row(w["model"], w["speeds"], tilt, w["hover_rotors"], w["elastic"])
+
+
+def _default_workers(n_cells: int) -> int:
+    """Processes worth starting: each costs one model build and compile (seconds), so small grids
+    stay in this process."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(cores or 1, 8)) if n_cells >= 400 else 1
+
+
 def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
-             progress: bool = True) -> CorridorResult:
-    """Trimmed level flight on a (tilt, speed) grid: :func:`solve_trim` point by point with the
+             progress: bool = True, elastic: bool = True, workers: int = 1) -> CorridorResult:
+    """Trimmed level flight on a (tilt, speed) grid: :func:`solve_trim` cell by cell with the
     model's one compiled trim NLP, warm-started from the neighbouring speed along each tilt row
     (plus one cold guess where that fails).
 
     ``hover_rotors=False`` keeps the hover rotors stopped (the wing-borne corridor).
+    ``elastic`` solves each cell's exact-penalty form, so a cell without a trim ends at its
+    least-violation point in a few iterations instead of in IPOPT's restoration phase.
+    ``workers`` processes share the tilt rows (``None``: one per core for grids of 400 cells or
+    more, else this process); each rebuilds the model (a surrogate that was never saved is
+    written to a temporary folder for them) and compiles it once. They are spawned, so a script
+    that asks for them needs the ``if __name__ == "__main__":`` guard.
     """
+    import tempfile
+
     from tqdm.auto import tqdm
 
     speeds = np.asarray(speeds, dtype=float)
     tilts = np.asarray(tilts, dtype=float)
     shape = (len(tilts), len(speeds))
-    feas = np.zeros(shape, bool)
-    arrays = {k: np.full(shape, np.nan) for k in ("power", "alpha", "rpm_t", "rpm_h", "elev")}
-    limit = np.full(shape, "", dtype=object)
+    if workers is None:
+        workers = _default_workers(shape[0] * shape[1])
+    workers = max(1, min(int(workers), len(tilts)))
     t0 = time.perf_counter()
-    bar = tqdm(total=feas.size, desc=f"corridor {model.name}", disable=not progress)
-    for i, tilt in enumerate(tilts):
-        warm = None
-        for j, v in enumerate(speeds):
-            fixed = {"tilt_deg": float(tilt)}
-            if not hover_rotors:
-                fixed["rpm_hover"] = float(max(0.0, model.box["rpm_hover"][0]))
-            # warm start from the neighbour, plus one cold guess if that fails
-            # (capped at 60 iterations warm, 100 cold: a feasible trim converges in far fewer,
-            # and an infeasible cell would otherwise spend IPOPT's full budget on every start)
-            r = solve_trim(model, float(v), fixed=fixed, x0=warm,
-                           max_starts=2 if warm else None, max_iter=60 if warm else 100)
-            if r.ok:
-                feas[i, j] = True
-                x = r.inputs
-                warm = {"alpha_deg": x[1], "rpm_tilt": x[2], "tilt_deg": x[4],
-                        "elevator_deg": x[6], "rpm_hover": x[7], "_multipliers": r.multipliers}
-                for key, val in zip(("power", "alpha", "rpm_t", "rpm_h", "elev"),
-                                    (r.power_W, x[1], x[2], x[7], x[6])):
-                    arrays[key][i, j] = val
-            else:
-                limit[i, j] = r.limit or r.status
-            bar.update()
-    bar.close()
-    return CorridorResult(speeds, tilts, feas, arrays["power"], arrays["alpha"], arrays["rpm_t"],
-                          arrays["rpm_h"], arrays["elev"], limit.astype(str),
-                          time.perf_counter() - t0)
+    bar = tqdm(total=shape[0] * shape[1], desc=f"corridor {model.name}", disable=not progress)
+    if workers == 1:
+        rows = [_corridor_row(model, speeds, float(t), hover_rotors, elastic, bar.update)
+                for t in tilts]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
 
+        ctx = mp.get_context("spawn")
+        cpus = ctx.Queue()
+        for c in sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []:
+            cpus.put(c)
+        with tempfile.TemporaryDirectory(prefix="vtol-aero-corridor-") as scratch:
+            origin = model.portable(scratch)
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                                     initargs=(origin, speeds, hover_rotors, elastic,
+                                               cpus)) as ex:
+                rows = []
+                for row in ex.map(_worker_row, [float(t) for t in tilts]):
+                    rows.append(row)
+                    bar.update(len(speeds))
+    bar.close()
+    stack = {k: np.array([r[k] for r in rows]) for k in ("feasible", *_ROW_KEYS)}
+    limit = np.array([r["limit"] for r in rows], dtype=object).astype(str)
+    return CorridorResult(speeds, tilts, stack["feasible"].astype(bool), stack["power"],
+                          stack["alpha"], stack["rpm_t"], stack["rpm_h"], stack["elev"], limit,
+                          time.perf_counter() - t0)

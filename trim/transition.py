@@ -22,7 +22,8 @@ Objectives:
 - ``"mix"``: energy / E_ref + weight * time / T_ref.
 
 The model is evaluated at all nodes at once through the batched bridge. The initial guess comes
-from trim points along a linear speed ramp.
+from a transition corridor when one is given (the least-power tilt at each speed), otherwise from
+trim points along a linear speed ramp.
 """
 
 from __future__ import annotations
@@ -107,12 +108,33 @@ def _guess(model: TrimModel, n: int, v_final: float, duration: float):
     return ramp, np.stack([np.interp(ramp, speeds, ctl[:, j]) for j in range(5)], axis=1)
 
 
+def _guess_from_corridor(corr, n: int, v_final: float):
+    """Controls along a speed ramp from a corridor: at each of its speeds the least-power
+    feasible tilt (speeds with none take the nearest speed's), interpolated to the nodes."""
+    cols = []
+    for j, v in enumerate(corr.speeds):
+        if v > v_final + 1e-9 or not corr.feasible[:, j].any():
+            continue
+        i = int(np.nanargmin(np.where(corr.feasible[:, j], corr.power_W[:, j], np.inf)))
+        cols.append((v, corr.alpha_deg[i, j], corr.rpm_tilt[i, j], corr.tilts[i],
+                     corr.elevator_deg[i, j], corr.rpm_hover[i, j]))
+    if len(cols) < 2:
+        return None
+    c = np.array(cols)
+    ramp = np.linspace(0, 1, n) * v_final
+    return ramp, np.stack([np.interp(ramp, c[:, 0], c[:, j]) for j in range(1, 6)], axis=1)
+
+
 def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                objective: str = "energy", time_weight: float = 1.0, max_accel_g: float = 0.3,
                tilt_rate_deg_s: float = 15.0, altitude_band_m: float = 2.0,
                duration_bounds=(5.0, 120.0), hessian: str = "limited-memory",
-               progress: bool = True) -> TransitionResult:
-    """Optimal transition from hover to level flight at ``v_final`` [m/s]."""
+               corridor=None, progress: bool = True) -> TransitionResult:
+    """Optimal transition from hover to level flight at ``v_final`` [m/s].
+
+    ``corridor`` (a :class:`~trim.problems.CorridorResult` of the same model) gives the initial
+    guess: the least-power trimmed tilt at each speed. Without one, the guess comes from trims
+    along a constant-acceleration ramp."""
     if objective not in ("energy", "time", "mix"):
         raise ValueError(f"transition: objective {objective!r}; expected 'energy', 'time' or "
                          "'mix'.")
@@ -192,7 +214,8 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     opti.minimize(J + reg)
     # initial guess: a constant-acceleration ramp at the trimmed controls
     t_guess = min(max(v_final / (0.4 * max_accel_g * G), duration_bounds[0]), duration_bounds[1])
-    ramp, cg = _guess(model, n, v_final, t_guess)
+    guess = _guess_from_corridor(corridor, n, v_final) if corridor is not None else None
+    ramp, cg = guess if guess is not None else _guess(model, n, v_final, t_guess)
     opti.set_initial(T, t_guess)
     tt = np.linspace(0, t_guess, n)
     opti.set_initial(S[0, :], ramp / sc[0])
