@@ -57,3 +57,23 @@ def test_user_errors_are_one_line_without_traceback(args, words):
     assert r.returncode == 2
     assert words in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_every_command_has_help_with_examples_and_docs_cli_md_is_current():
+    import argparse
+    from pathlib import Path
+
+    from vtol_aero.cli import build_parser, cli_reference
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    leaves = []
+    for name, p in sub.choices.items():
+        inner = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        leaves += list(inner[0].choices.items()) if inner else [(name, p)]
+    assert len(leaves) >= 10
+    for name, p in leaves:
+        assert "examples:" in p.format_help(), f"vtol-aero {name} --help has no examples"
+    doc = Path(__file__).parent.parent / "docs" / "cli.md"
+    assert doc.read_text().strip() == cli_reference().strip(), (
+        "docs/cli.md is stale: python -m vtol_aero.cli --markdown > docs/cli.md")

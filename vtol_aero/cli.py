@@ -1,5 +1,5 @@
-"""Command line: ``vtol-aero evaluate``, ``view``, ``data generate|check``, ``train`` and
-``evaluate-model``.
+"""Command line: ``vtol-aero demo``, ``evaluate``, ``view``, ``data generate|check``, ``train``,
+``evaluate-model``, ``trim``, ``corridor`` and ``transition`` (``vtol-aero COMMAND --help``).
 
 User errors (a bad aircraft file, a bad operating point) print one line and exit with status 2;
 they never print a traceback.
@@ -63,6 +63,14 @@ EPILOG_TRANSITION = """examples:
   vtol-aero transition -o transition.png
   vtol-aero transition --model models/piml-a --final-speed 35 --nodes 60 --objective energy
   vtol-aero transition --objective time --max-accel-g 0.25 -o fast.png
+  vtol-aero transition --model models/piml-a --corridor corridor.csv -o transition.png
+"""
+
+EPILOG_DEMO = """examples:
+  vtol-aero demo                      # 5-10 minutes on 2 cores; open vtol-aero-demo/report.html
+  vtol-aero demo --quick -o try       # under 3 minutes, smaller budgets (stated in the report)
+  vtol-aero demo --seed 3 -o seed3    # another training seed
+Each step is one vtol-aero command; the report lists them, so any step can be rerun alone.
 """
 
 EPILOG_VIEW = """examples:
@@ -229,6 +237,13 @@ def cmd_data_check(args) -> int:
 
     ds = load_dataset(args.file)
     n_ok = int(np.sum(ds.status == "ok"))
+    if args.json:
+        print(json.dumps({"source": ds.source, "rows": len(ds), "usable": n_ok,
+                          "outputs": list(ds.output_names), "train": len(ds.part("train")),
+                          "validation": len(ds.part("validation")),
+                          "bounds": {k: list(v) for k, v in ds.bounds.items()},
+                          "header": ds.header}, indent=2))
+        return 0
     print(f"{ds.source}: {len(ds)} rows, {n_ok} usable, outputs {', '.join(ds.output_names)}; "
           f"train {int(np.sum((ds.split == 'train') & (ds.status == 'ok')))}, validation "
           f"{int(np.sum((ds.split == 'validation') & (ds.status == 'ok')))}")
@@ -457,12 +472,18 @@ def cmd_corridor(args) -> int:
 
     model = _trim_model(args)
     res = corridor(model, _grid(args.speeds, "speeds"), _grid(args.tilts, "tilts"),
-                   hover_rotors=not args.no_hover_rotors, progress=not args.quiet)
+                   hover_rotors=not args.no_hover_rotors, progress=not args.quiet,
+                   workers=_workers(args.workers))
     csv_path = args.output.rsplit(".", 1)[0] + ".csv"
     res.to_csv(csv_path)
     plot_corridor(res, args.output, title=f"transition corridor, {model.name} model"
                   + (" (hover rotors stopped)" if args.no_hover_rotors else ""))
-    if not args.quiet:
+    if args.json:
+        print(json.dumps({"feasible_cells": int(res.feasible.sum()), "cells": res.feasible.size,
+                          "time_s": res.time_s, "speed_range": [
+                              {"tilt_deg": t, "lowest_mps": _num(lo), "highest_mps": _num(hi)}
+                              for t, lo, hi in res.speed_range()]}, indent=2))
+    elif not args.quiet:
         for tilt, lo, hi in res.speed_range():
             span = "closed" if math.isnan(lo) else f"{lo:g}-{hi:g} m/s"
             print(f"tilt {tilt:5.1f} deg: {span}")
@@ -470,18 +491,48 @@ def cmd_corridor(args) -> int:
     return 0
 
 
+def _workers(text):
+    """--workers: 'auto' (one per core for large grids) or a positive count."""
+    if text == "auto":
+        return None
+    try:
+        n = int(text)
+        if n < 1:
+            raise ValueError
+    except ValueError:
+        raise InputError(f"--workers {text!r}: expected 'auto' or a positive integer.") from None
+    return n
+
+
 def cmd_transition(args) -> int:
+    from trim import corridor
     from trim.plots import plot_transition
     from trim.transition import transition
 
     model = _trim_model(args)
+    corr = None
+    if args.corridor:
+        from trim import CorridorResult
+
+        try:
+            corr = CorridorResult.from_csv(args.corridor)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"--corridor: {exc}") from None
+    elif args.guess == "corridor":
+        # a coarse corridor: the initial guess (least-power tilt at each speed) and the figure's
+        # background
+        corr = corridor(model, np.arange(0.0, args.final_speed + 1e-9, 2.5),
+                        np.arange(0.0, 110.0 + 1e-9, 10.0), progress=not args.quiet,
+                        workers=_workers(args.workers))
     res = transition(model, v_final=args.final_speed, nodes=args.nodes, objective=args.objective,
                      max_accel_g=args.max_accel_g, tilt_rate_deg_s=args.tilt_rate_deg_s,
-                     altitude_band_m=args.altitude_band)
+                     altitude_band_m=args.altitude_band, corridor=corr,
+                     max_time_s=args.time_limit)
     if len(res.time):
         csv_path = args.output.rsplit(".", 1)[0] + ".csv"
         res.to_csv(csv_path)
-        plot_transition(res, args.output, title=f"{args.objective} transition, {model.name}")
+        plot_transition(res, args.output, title=f"{args.objective} transition, {model.name}",
+                        corridor=corr)
     if args.json:
         print(json.dumps({"status": res.status, "message": res.message,
                           "duration_s": _num(res.duration_s), "energy_J": _num(res.energy_J),
@@ -495,11 +546,27 @@ def cmd_transition(args) -> int:
     return 0 if res.ok else 1
 
 
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    _workers(args.workers)  # a bad value fails here, before minutes of training
+    return run_demo(args.output, quick=args.quick, seed=args.seed, workers=args.workers,
+                    argv=args.argv)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vtol-aero", description="Tilt-rotor eVTOL aerodynamics: low-fidelity physics "
         "(BEMT + blown-wing vortex lattice) in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="the whole chain on the default aircraft: train, compare, "
+                       "trim, corridor, transition, report.html", epilog=EPILOG_DEMO,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-o", "--output", default="vtol-aero-demo", help="output folder")
+    p.add_argument("--quick", action="store_true", help="smaller budgets: under 3 minutes")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--workers", default="auto", help="processes for the corridor")
+    p.set_defaults(func=cmd_demo)
     p = sub.add_parser("evaluate", help="loads at one operating point",
                        epilog=EPILOG_EVALUATE, formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_point_args(p)
@@ -530,6 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = dsub.add_parser("check", help="validate a dataset CSV and summarise it",
                         epilog=EPILOG_DATA, formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("file", help="dataset CSV, or 'paper' / 'trim'")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=cmd_data_check)
 
     p = sub.add_parser("train", help="train a surrogate on a dataset", epilog=EPILOG_TRAIN,
@@ -582,7 +650,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speeds", default="0:45:5", help="LO:HI:STEP [m/s]")
     p.add_argument("--tilts", default="0:110:10", help="LO:HI:STEP [deg]")
     p.add_argument("--no-hover-rotors", action="store_true", help="hover rotors stopped")
+    p.add_argument("--workers", default="auto",
+                   help="processes sharing the tilt rows: 'auto' (one per core for grids of "
+                        "400 cells or more) or a number")
     p.add_argument("-o", "--output", default="corridor.png", help="PNG (a CSV is written beside)")
+    p.add_argument("--json", action="store_true", help="print the speed range per tilt as JSON")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_corridor)
 
@@ -597,6 +669,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-accel-g", type=float, default=0.3)
     p.add_argument("--tilt-rate-deg-s", type=float, default=15.0)
     p.add_argument("--altitude-band", type=float, default=2.0, help="+- metres")
+    p.add_argument("--guess", default="corridor", choices=["corridor", "ramp"],
+                   help="initial guess: a coarse corridor (2.5 m/s x 10 deg, also drawn behind "
+                        "the path) or trims along a speed ramp")
+    p.add_argument("--corridor", default=None, metavar="CSV",
+                   help="a corridor CSV of the same model (from 'vtol-aero corridor') to start "
+                        "from and draw behind, instead of computing a coarse one")
+    p.add_argument("--workers", default="auto", help="processes for the corridor")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="stop IPOPT after this wall time (the result is then 'failed')")
     p.add_argument("-o", "--output", default="transition.png", help="PNG (a CSV beside it)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -604,8 +685,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cli_reference() -> str:
+    """The CLI reference in Markdown: every command's ``--help`` (docs/cli.md is this text; a
+    test keeps the two equal, so regenerate with ``python -m vtol_aero.cli --markdown``)."""
+    import os
+
+    columns = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal; fix it for a stable text
+    parser = build_parser()
+    lines = ["# Command-line reference", "",
+             "Generated from the parser (`python -m vtol_aero.cli --markdown > docs/cli.md`). "
+             "Every command exits with 0 on success, 1 when it ran but a result is not usable "
+             "(an infeasible trim, a failed solve) and 2 on bad input, with a one-line reason "
+             "and no traceback.", ""]
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    lines += ["```text", parser.format_help().rstrip(), "```", ""]
+    for name, p in sub.choices.items():
+        subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        for full, q in ([(f"{name} {n}", q) for n, q in subs[0].choices.items()] if subs
+                        else [(name, p)]):
+            lines += [f"## `vtol-aero {full}`", "", "```text", q.format_help().rstrip(), "```",
+                      ""]
+    if columns is None:
+        os.environ.pop("COLUMNS")
+    else:
+        os.environ["COLUMNS"] = columns
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what made this run (demo records it)
     try:
         return args.func(args)
     except (AircraftFileError, InputError, DataError, ModelFileError) as exc:
@@ -614,4 +724,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--markdown"]:
+        print(cli_reference())
+        sys.exit(0)
     sys.exit(main())

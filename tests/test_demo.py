@@ -1,0 +1,98 @@
+"""``vtol-aero demo --quick``: every artefact exists and the report's numbers are the CSVs'
+(issue 5). The CSV numbers are recomputed here with numpy, independently of the report code."""
+
+import json
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+from vtol_aero.cli import main
+
+
+class _Tables(HTMLParser):
+    """Cell texts of every <table id=...>."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self._id, self._row, self._cell = {}, None, None, None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self._id = dict(attrs).get("id")
+            self.tables[self._id] = []
+        elif tag == "tr" and self._id:
+            self._row = []
+        elif tag in ("td", "th") and self._row is not None:
+            self._cell = ""
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self._row.append(self._cell.strip())
+            self._cell = None
+        elif tag == "tr" and self._row is not None:
+            self.tables[self._id].append(self._row)
+            self._row = None
+        elif tag == "table":
+            self._id = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell += data
+
+
+def _num(text):
+    return np.nan if text in ("-", "closed") else float(text)
+
+
+def _csv(path):
+    return np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "-o", str(out), "--workers", "1"]) == 0
+    for f in ("report.html", "run.json", "geometry.png", "comparison/rmse.png",
+              "comparison/scatter.png", "comparison/convergence.png", "comparison/rmse.csv",
+              "trim_lowfi.csv", "trim_piml-a.csv", "corridor.png", "corridor.csv",
+              "transition.png", "transition.csv", "models/piml-a/model.json",
+              "models/piml-b/weights.npz", "models/ann/model.json"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    run = json.loads((out / "run.json").read_text())
+    assert run["seed"] == 0 and run["mode"] == "quick" and "jax" in run["versions"]
+    assert run["command"].startswith("vtol-aero demo --quick")
+    assert all(s["exit_code"] in (0, 1) and not s["error"] for s in run["steps"])
+    report = (out / "report.html").read_text()
+    assert "Quick mode" in report and "SYNTHETIC" in report
+    p = _Tables()
+    p.feed(report)
+    t = p.tables
+    # surrogate comparison: the RMSE table is rmse.csv, to the 4 digits shown
+    with open(out / "comparison" / "rmse.csv") as fh:
+        header, *rows = [line.strip().split(",") for line in fh if line.strip()]
+    assert t["rmse"][0] == header
+    for shown, row in zip(t["rmse"][1:], rows, strict=True):
+        assert shown[0] == row[0]
+        assert np.allclose([_num(v) for v in shown[1:]], [float(v) for v in row[1:]], rtol=1e-3)
+    # trims: one row per model and speed, power as in the CSVs
+    trims = [_csv(out / "trim_lowfi.csv"), _csv(out / "trim_piml-a.csv")]
+    powers = np.concatenate([np.atleast_1d(c["power_W"]) for c in trims])
+    shown = np.array([_num(r[3]) for r in t["trim"][1:]])
+    assert len(shown) == 6 and np.allclose(shown, powers, rtol=1e-3, equal_nan=True)
+    lowfi = trims[0]
+    assert lowfi["status"][0] == "trimmed"  # the low-fidelity model hovers (tilt rotors off)
+    # corridor: the speed range per tilt, recomputed from the CSV
+    c = _csv(out / "corridor.csv")
+    for row in t["corridor"][1:]:
+        sel = (c["tilt_deg"] == float(row[0])) & (c["feasible"] == 1)
+        lo, hi = (c["speed_mps"][sel].min(), c["speed_mps"][sel].max()) if sel.any() else (
+            np.nan, np.nan)
+        assert np.allclose([_num(row[1]), _num(row[2])], [lo, hi], equal_nan=True)
+    # transition: duration and energy = the trapezoidal integral of the CSV's power
+    tr = _csv(out / "transition.csv")
+    energy_kj = np.trapezoid(tr["power_W"], tr["time_s"]) / 1000.0
+    shown = [float(v) for v in t["transition"][1]]
+    assert shown[0] == pytest.approx(tr["time_s"][-1], rel=1e-3)
+    assert shown[1] == pytest.approx(energy_kj, rel=1e-3)
+    assert shown[3] == pytest.approx(35.0, abs=0.01)

@@ -1,0 +1,300 @@
+"""``vtol-aero demo``: the whole chain on the embedded default aircraft and the bundled data.
+
+Every step is one ``vtol-aero`` command, run in this process exactly as a user would type it
+(the report lists each one, so any step can be repeated on its own, on another aircraft or
+dataset). The steps:
+
+1. ``view``: the geometry figure;
+2. ``train``: PIML-A, PIML-B and the pure ANN on the bundled trim dataset's train rows, each with
+   a step count and a time budget;
+3. ``evaluate-model``: the paper-style comparison on the validation rows, the low-fidelity model
+   alongside;
+4. ``trim``: hover, mid-transition and cruise, with the low-fidelity model and with PIML-A (the
+   trained network through the CasADi bridge);
+5. ``corridor``: PIML-A's transition corridor;
+6. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
+
+The report (``report.html``, static) takes every number it shows from the CSV files the steps
+wrote, and ``run.json`` records the command, versions, seed, budgets and each step's time.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["run_demo", "BUDGETS"]
+
+# (full, quick): what each step may spend. Steps and budgets are stated in the report.
+BUDGETS = {
+    "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
+             "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0},
+    "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
+              "speeds": "0:45:3", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0},
+}
+TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
+FINAL_SPEED = 35.0
+
+
+@dataclass
+class Step:
+    title: str
+    argv: list
+    seconds: float = 0.0
+    code: int | None = None
+    error: str = ""
+
+    @property
+    def command(self) -> str:
+        return "vtol-aero " + " ".join(shlex.quote(a) for a in self.argv)
+
+
+def _rel(out: Path, p: Path) -> str:
+    return str(p.relative_to(out))
+
+
+def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
+    b = BUDGETS[mode]
+    m = out / "models"
+    steps = [Step("geometry", ["view", "--speed", "15", "--alpha-deg", "2", "--rpm", "tilt=6500",
+                               "--rpm", "hover=3500", "--tilt-deg", "tilt=45", "-o",
+                               str(out / "geometry.png"), "--quiet"])]
+    for kind in ("piml-a", "piml-b", "ann"):
+        n, budget = b[kind]
+        steps.append(Step(f"train {kind}", ["train", "--model", kind, "--data", "trim", "--out",
+                                            str(m / kind), "--steps", str(n), "--time-budget",
+                                            f"{budget:g}", "--seed", str(seed)]))
+    steps.append(Step("comparison", ["evaluate-model", str(m / "piml-a"), str(m / "piml-b"),
+                                     str(m / "ann"), "--data", "trim", "-o",
+                                     str(out / "comparison"), "--quiet"]))
+    for name, model in (("lowfi", "lowfi"), ("piml-a", str(m / "piml-a"))):
+        steps.append(Step(f"trim {name}", ["trim", "--model", model, "--speed", TRIM_SPEEDS,
+                                           "--out", str(out / f"trim_{name}.csv")]))
+    steps.append(Step("corridor", ["corridor", "--model", str(m / "piml-a"), "--speeds",
+                                   b["speeds"], "--tilts", b["tilts"], "--workers", workers,
+                                   "-o", str(out / "corridor.png")]))
+    steps.append(Step("transition", ["transition", "--model", str(m / "piml-a"),
+                                     "--final-speed", f"{FINAL_SPEED:g}", "--nodes",
+                                     str(b["nodes"]), "--corridor", str(out / "corridor.csv"),
+                                     "--time-limit", f"{b['transition_s']:g}",
+                                     "-o", str(out / "transition.png")]))
+    return steps
+
+
+def _versions() -> dict:
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("vtol-aero", "jax", "jaxlib", "equinox", "optax", "casadi", "numpy", "scipy",
+                "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: str = "auto",
+             argv=None) -> int:
+    """Run every step into the folder ``out``; write ``report.html`` and ``run.json``.
+    Returns 0 when every step ran (an infeasible trim is a result, not a failure), else 1."""
+    from .cli import main as cli_main
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mode = "quick" if quick else "full"
+    steps = _steps(out, mode, seed, workers)
+    t_start = time.perf_counter()
+    for k, st in enumerate(steps, 1):
+        print(f"[{k}/{len(steps)}] {st.title}: {st.command}", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            st.code = cli_main(st.argv)
+        except SystemExit as exc:  # argparse: a bad flag
+            st.code, st.error = int(exc.code or 2), "bad arguments"
+        except Exception as exc:  # noqa: BLE001 - recorded in the report, the demo goes on
+            st.code, st.error = 1, f"{type(exc).__name__}: {exc}"
+            print(f"      failed: {st.error}", file=sys.stderr)
+        st.seconds = time.perf_counter() - t0
+    total = time.perf_counter() - t_start
+    record = {"command": "vtol-aero " + " ".join(shlex.quote(a) for a in (
+        argv if argv is not None else sys.argv[1:])), "mode": mode, "seed": seed,
+        "budgets": BUDGETS[mode], "versions": _versions(), "total_s": round(total, 1),
+        "steps": [{"title": s.title, "command": s.command, "exit_code": s.code,
+                   "seconds": round(s.seconds, 1), "error": s.error} for s in steps]}
+    (out / "run.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
+    (out / "report.html").write_text(_report(out, steps, record), encoding="utf-8")
+    print(f"wrote {out / 'report.html'} ({total:.0f} s)", file=sys.stderr)
+    crashed = [s for s in steps if s.error or (s.code not in (0, 1))]
+    return 1 if crashed else 0
+
+
+# ----------------------------------------------------------------------------- the report
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _fmt(v, digits=4) -> str:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return html.escape(str(v))
+    if not math.isfinite(x):
+        return "-"
+    return "0" if abs(x) < 1e-6 else f"{x:.{digits}g}"
+
+
+def _table(tid: str, header: list, rows: list) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<table id="{tid}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+
+
+def _img(out: Path, p: Path, alt: str) -> str:
+    if not p.is_file():
+        return f"<p class='missing'>(figure {html.escape(p.name)} was not written)</p>"
+    return f'<img src="{html.escape(_rel(out, p))}" alt="{html.escape(alt)}">'
+
+
+def _cmd(st: Step) -> str:
+    status = ("ran" if st.code == 0 else f"exit code {st.code}") + (
+        f"; {html.escape(st.error)}" if st.error else "")
+    return (f"<p class='cmd'><code>{html.escape(st.command)}</code> "
+            f"<span>({st.seconds:.0f} s, {status})</span></p>")
+
+
+def _body(body) -> str:
+    """A section's results, or why there are none (a step that failed leaves no CSV)."""
+    try:
+        return body()
+    except (OSError, KeyError, ValueError, IndexError) as exc:
+        return f"<p class='missing'>no results: {html.escape(str(exc))}</p>"
+
+
+def _report(out: Path, steps: list[Step], record: dict) -> str:
+    b = record["budgets"]
+    parts = []
+
+    def geometry():
+        return _img(out, out / "geometry.png", "aircraft geometry")
+
+    def surrogates():
+        rows = _read_csv(out / "comparison" / "rmse.csv")
+        outputs = [k for k in rows[0] if k != "model"]
+        table = _table("rmse", ["model", *outputs],
+                       [[html.escape(r["model"]), *(_fmt(r[o]) for o in outputs)] for r in rows])
+        figs = "".join(_img(out, out / "comparison" / f, f) for f in
+                       ("rmse.png", "scatter.png", "convergence.png"))
+        return ("<p>Root-mean-square error on the validation rows of the bundled trim dataset "
+                "(the last row is the spread of the data). Lower is better.</p>" + table + figs)
+
+    def trims():
+        rows = []
+        for name in ("lowfi", "piml-a"):
+            for r in _read_csv(out / f"trim_{name}.csv"):
+                rows.append([html.escape(name), _fmt(r["speed_mps"]), html.escape(r["status"]),
+                             _fmt(r["power_W"]), _fmt(r["alpha_deg"]), _fmt(r["rpm_star"]),
+                             _fmt(r["rpm_hover"]), _fmt(r["tilt_star_deg"]),
+                             _fmt(r["elevator_deg"]), html.escape(r["message"])])
+        return _table("trim", ["model", "speed [m/s]", "status", "power [W]", "alpha [deg]",
+                               "tilt-rotor RPM", "hover-rotor RPM", "tilt [deg]",
+                               "elevator [deg]", "message"], rows)
+
+    def corridor_():
+        rows = _read_csv(out / "corridor.csv")
+        tilts = sorted({float(r["tilt_deg"]) for r in rows})
+        table_rows = []
+        for t in tilts:
+            ok = [float(r["speed_mps"]) for r in rows
+                  if float(r["tilt_deg"]) == t and r["feasible"] == "1"]
+            table_rows.append([_fmt(t), _fmt(min(ok)) if ok else "closed",
+                               _fmt(max(ok)) if ok else "closed"])
+        n_ok = sum(r["feasible"] == "1" for r in rows)
+        return (_img(out, out / "corridor.png", "transition corridor")
+                + f"<p>{n_ok} of {len(rows)} grid cells trim in level flight.</p>"
+                + _table("corridor", ["tilt [deg]", "lowest speed [m/s]", "highest speed [m/s]"],
+                         table_rows))
+
+    def transition_():
+        rows = _read_csv(out / "transition.csv")
+        t = [float(r["time_s"]) for r in rows]
+        p = [float(r["power_W"]) for r in rows]
+        energy = sum(0.5 * (t[k + 1] - t[k]) * (p[k + 1] + p[k]) for k in range(len(t) - 1))
+        summary = [[_fmt(t[-1]), _fmt(energy / 1000.0), _fmt(max(p) / 1000.0),
+                    _fmt(float(rows[-1]["speed_mps"]))]]
+        return (_img(out, out / "transition.png", "transition schedule")
+                + _table("transition", ["duration [s]", "energy [kJ]", "peak power [kW]",
+                                        "final speed [m/s]"], summary))
+
+    sections = [
+        ("The aircraft", ("geometry",), geometry,
+         "The embedded default aircraft: 4 fixed hover rotors, 2 wing-tip tilt rotors, elevator; "
+         "drawn at 15 m/s with the tilt rotors at 45 deg, with the lattice, rotor disks and "
+         "slipstreams of the low-fidelity model."),
+        ("Surrogates against the reference data", ("train", "comparison"), surrogates,
+         "PIML-A, PIML-B and the pure ANN, each trained on the dataset's train rows "
+         f"(PIML-A {b['piml-a'][0]} steps or {b['piml-a'][1]:g} s, PIML-B {b['piml-b'][0]} steps "
+         f"or {b['piml-b'][1]:g} s, ANN {b['ann'][0]} steps or {b['ann'][1]:g} s, whichever "
+         "comes first), scored with the bare low-fidelity model alongside."),
+        ("Trim points", ("trim",), trims,
+         "Least-power steady level flight at hover, mid-transition and cruise, solved by IPOPT "
+         "with the model called through the CasADi bridge (JAX derivatives). Residuals are "
+         "re-evaluated outside the optimiser. PIML-A is held to its training data's box (tilt "
+         "rotors at 4000 RPM or more, as in the paper's data); the low-fidelity model may stop "
+         "them. A point without a trim says which limit blocks it."),
+        ("Transition corridor", ("corridor",), corridor_,
+         f"PIML-A, speeds {b['speeds']} m/s by tilts {b['tilts']} deg: where trimmed level "
+         "flight exists, with its power, and which limit closes each other cell."),
+        ("Hover-to-cruise transition", ("transition",), transition_,
+         f"Minimum-energy schedule from hover to {FINAL_SPEED:g} m/s level flight, "
+         f"{b['nodes']} trapezoidal collocation nodes, acceleration at most 0.3 g, tilt rate at "
+         "most 15 deg/s, altitude within +-2 m, hover rotors stopped at the end; started from "
+         "the corridor's least-power tilt at each speed."),
+    ]
+    for title, prefixes, body, text in sections:
+        cmds = "".join(_cmd(s) for s in steps if s.title.startswith(prefixes))
+        parts.append(f"<section><h2>{html.escape(title)}</h2><p>{html.escape(text)}</p>{cmds}"
+                     f"{_body(body)}</section>")
+    v = record["versions"]
+    versions = ", ".join(f"{k} {html.escape(str(x))}" for k, x in v.items())
+    mode_note = ("<p class='note'><b>Quick mode:</b> smaller budgets than the full demo "
+                 "(fewer training steps, a coarser corridor grid, fewer collocation nodes); the "
+                 "numbers are for trying the chain, not for quoting.</p>"
+                 if record["mode"] == "quick" else "")
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>vtol-aero demo report</title>
+<style>
+body {{ font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em;
+       color: #222; line-height: 1.45; }}
+table {{ border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }}
+th, td {{ border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }}
+th {{ background: #f2f2f2; }}
+td:last-child {{ text-align: left; }}
+img {{ max-width: 100%; margin: 0.5em 0; border: 1px solid #eee; }}
+code {{ background: #f5f5f5; padding: 0.1em 0.3em; }}
+.cmd span {{ color: #666; font-size: 0.85em; }}
+.note {{ background: #fff7e0; padding: 0.6em; border-left: 4px solid #e0b000; }}
+.missing {{ color: #a00; }}
+</style></head><body>
+<h1>vtol-aero demo report</h1>
+<p>Made by <code>{html.escape(record['command'])}</code> ({record['mode']} mode, seed
+{record['seed']}) in {record['total_s']:.0f} s. Versions: {versions}.</p>
+{mode_note}
+<p class='note'>The "high-fidelity" data are SYNTHETIC: they come from vtol-aero's own reference
+model (azimuthal blade elements, skewed slipstream, stall), not from CHARM, CFD or flight test.
+The surrogates learn that model from its sparse samples, as the paper's learn CHARM.</p>
+{''.join(parts)}
+<p>Every command above can be run on its own; <code>run.json</code> beside this report records
+the steps, their times, the seed and the versions.</p>
+</body></html>
+"""
