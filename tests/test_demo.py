@@ -1,6 +1,7 @@
 """``vtol-aero demo --quick``: every artefact exists and the report's numbers are the CSVs'
 (issue 5). The CSV numbers are recomputed here with numpy, independently of the report code."""
 
+import csv
 import json
 from html.parser import HTMLParser
 
@@ -46,7 +47,17 @@ def _num(text):
 
 
 def _csv(path):
-    return np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    """Columns of a CSV (numbers as float arrays; quoted text, commas and all, as strings)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = {}
+    for k in rows[0]:
+        vals = [r[k] for r in rows]
+        try:
+            out[k] = np.array([float(v) for v in vals])
+        except ValueError:
+            out[k] = np.array(vals)
+    return out
 
 
 @pytest.mark.slow

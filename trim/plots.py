@@ -72,12 +72,15 @@ def plot_transition(res, path, title="transition", corridor=None):
     ax.plot(x[:, 0], x[:, 4], "r.-", label="schedule")
     ax.set_xlabel("airspeed [m/s]")
     ax.set_ylabel("tilt [deg]")
-    ax.legend(fontsize=7)
-    axes.ravel()[8].axis("off")
-    axes.ravel()[8].text(0.0, 0.5, f"{textwrap.fill(res.message, 48)}\n\n"
-                         f"duration {res.duration_s:.1f} s\n"
-                         f"energy {res.energy_J / 1000:.1f} kJ\nmax |a| {res.max_accel_g:.2f} g",
-                         fontsize=8, wrap=True)
+    if ax.get_legend():
+        ax.get_legend().remove()
+    side = axes.ravel()[8]
+    side.axis("off")
+    side.legend(*ax.get_legend_handles_labels(), loc="lower left", fontsize=7, frameon=False)
+    side.text(0.0, 1.0, f"{textwrap.fill(res.message, 48)}\n\n"
+              f"duration {res.duration_s:.1f} s\n"
+              f"energy {res.energy_J / 1000:.1f} kJ\nmax |a| {res.max_accel_g:.2f} g",
+              fontsize=8, va="top")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
