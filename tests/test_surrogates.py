@@ -96,6 +96,21 @@ def test_bad_model_files_are_refused(tmp_path, default_model, data):
         load_model(tmp_path / "nothing")
 
 
+def test_training_is_reproducible_from_its_seed(default_model, data):
+    # issue 5: a run is reproducible from its seed; another seed gives another network
+    x, y = data
+    cfg = SurrogateConfig(kind="ann", outputs=("CL", "Cm", "power"), **SMALL)
+
+    def weights(seed):
+        sur = train(cfg, x, y, model=default_model, progress=False,
+                    tc=TrainConfig(steps=30, seed=seed))[0]
+        return [np.asarray(a) for a in jax.tree_util.tree_leaves(eqx.filter(sur, eqx.is_array))]
+
+    a, b, c = weights(3), weights(3), weights(4)
+    assert all(np.array_equal(u, v) for u, v in zip(a, b, strict=True))
+    assert not all(np.array_equal(u, v) for u, v in zip(a, c, strict=True))
+
+
 def test_ensemble_spread_and_coverage(default_model, data):
     x, y = data
     cfg = SurrogateConfig(kind="ann", outputs=("CL", "Cm", "power"), **SMALL)

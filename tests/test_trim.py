@@ -277,3 +277,7 @@ def test_cli_transition_from_a_corridor_guess_writes_plot_and_csv(tmp_path, caps
                                                                           rel=1e-4)
     assert main(["corridor", "--workers", "0"]) == 2
     assert "--workers '0'" in capsys.readouterr().err
+    (tmp_path / "bad.csv").write_text("speed_mps,tilt_deg\n0,0\n")
+    assert main(["transition", "--corridor", str(tmp_path / "bad.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "not a corridor CSV" in err and "Traceback" not in err

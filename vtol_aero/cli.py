@@ -516,6 +516,10 @@ def cmd_transition(args) -> int:
 
         try:
             corr = CorridorResult.from_csv(args.corridor)
+        except FileNotFoundError:
+            raise InputError(f"--corridor {args.corridor}: no such file. Fix: write one with "
+                             "'vtol-aero corridor -o corridor.png' (corridor.csv is written "
+                             "beside it).") from None
         except (OSError, ValueError) as exc:
             raise InputError(f"--corridor: {exc}") from None
     elif args.guess == "corridor":
