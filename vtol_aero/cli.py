@@ -67,7 +67,7 @@ EPILOG_TRANSITION = """examples:
 """
 
 EPILOG_DEMO = """examples:
-  vtol-aero demo                      # 5-10 minutes on 2 cores; open vtol-aero-demo/report.html
+  vtol-aero demo                      # ~4 minutes on 2 cores; open vtol-aero-demo/report.html
   vtol-aero demo --quick -o try       # under 3 minutes, smaller budgets (stated in the report)
   vtol-aero demo --seed 3 -o seed3    # another training seed
 Each step is one vtol-aero command; the report lists them, so any step can be rerun alone.
