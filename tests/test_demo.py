@@ -107,3 +107,10 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     assert shown[0] == pytest.approx(tr["time_s"][-1], rel=1e-3)
     assert shown[1] == pytest.approx(energy_kj, rel=1e-3)
     assert shown[3] == pytest.approx(35.0, abs=0.01)
+
+
+def test_demo_refuses_a_folder_that_holds_other_files(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(["demo", "--quick", "-o", str(tmp_path)]) == 2
+    assert "holds no previous demo" in capsys.readouterr().err
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # nothing of the user's touched

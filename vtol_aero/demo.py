@@ -89,6 +89,30 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     return steps
 
 
+_ARTEFACTS = ("report.html", "run.json", "geometry.png", "trim_lowfi.csv", "trim_piml-a.csv",
+              "corridor.png", "corridor.csv", "transition.png", "transition.csv")
+
+
+def _prepare(out: Path) -> None:
+    """An empty folder, or a previous demo's (whose results are replaced, so no stale figure or
+    CSV survives a step that fails this time); anything else is refused."""
+    from .model import InputError
+
+    if out.exists() and not out.is_dir():
+        raise InputError(f"demo: {out} is a file. Fix: give a folder with -o.")
+    if out.is_dir() and any(out.iterdir()):
+        if not (out / "run.json").is_file():
+            raise InputError(f"demo: {out} is not empty and holds no previous demo (run.json). "
+                             "Fix: give a new or empty folder with -o.")
+        import shutil
+
+        for name in _ARTEFACTS:
+            (out / name).unlink(missing_ok=True)
+        for name in ("models", "comparison"):
+            shutil.rmtree(out / name, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+
 def _versions() -> dict:
     from importlib import metadata
 
@@ -109,7 +133,7 @@ def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: 
     from .cli import main as cli_main
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare(out)
     mode = "quick" if quick else "full"
     steps = _steps(out, mode, seed, workers)
     t_start = time.perf_counter()
