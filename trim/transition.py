@@ -130,13 +130,14 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                tilt_rate_deg_s: float = 15.0, altitude_band_m: float = 2.0,
                duration_bounds=(5.0, 120.0), hessian: str = "limited-memory",
                corridor=None, max_time_s: float | None = None,
-               progress: bool = True) -> TransitionResult:
+               ipopt_options: dict | None = None, progress: bool = True) -> TransitionResult:
     """Optimal transition from hover to level flight at ``v_final`` [m/s].
 
     ``corridor`` (a :class:`~trim.problems.CorridorResult` of the same model) gives the initial
     guess: the least-power trimmed tilt at each speed. Without one, the guess comes from trims
     along a constant-acceleration ramp. ``max_time_s`` caps IPOPT's wall time; a solve that
-    reaches it comes back as ``failed`` with IPOPT's status."""
+    reaches it comes back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to
+    IPOPT over the defaults (e.g. ``{"max_iter": 3000}``)."""
     if objective not in ("energy", "time", "mix"):
         raise ValueError(f"transition: objective {objective!r}; expected 'energy', 'time' or "
                          "'mix'.")
@@ -229,7 +230,8 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     opti.solver("ipopt", {"print_time": 0, "error_on_fail": False},
                 {"print_level": 0, "sb": "yes", "hessian_approximation": hessian,
                  "max_iter": 1500, "tol": 1e-6,
-                 **({"max_wall_time": float(max_time_s)} if max_time_s else {})})
+                 **({"max_wall_time": float(max_time_s)} if max_time_s else {}),
+                 **(ipopt_options or {})})
     t0 = time.perf_counter()
     try:
         val = opti.solve_limited().value
