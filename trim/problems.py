@@ -35,7 +35,6 @@ G = 9.80665
 # first is above the multipliers of ordinary trims; the second, tried where the first leaves a
 # residual, is above any (the least-violation point then names the limit that closes the cell)
 ELASTIC_WEIGHTS = (100.0, 1e4)
-_ANGLES = ("alpha_deg", "tilt_star_deg", "tilt_port_deg", "elevator_deg")
 # symmetric problem: the tilt rotors share RPM and tilt
 _SYM = ("alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg", "rpm_hover")
 _ASYM = ("alpha_deg", "rpm_star", "rpm_port", "tilt_star_deg", "tilt_port_deg", "elevator_deg",
@@ -129,14 +128,8 @@ class _TrimNLP:
         fz = lift * ca.cos(alpha) + drag * ca.sin(alpha)
         m_cg = o["Cm"] * qs * r.chord + p[4] * fx - p[3] * fz  # p[3:5] = reference point - cg
         g = [lift / w - ca.cos(p[1]), drag / w + ca.sin(p[1]), m_cg / (w * r.chord)]
-        self.eq = ["lift - W cos(gamma)", "drag + W sin(gamma)", "pitching moment"]
-        if asymmetric:
-            for k, label, ref_len in (("CY", "side force", None), ("Cl", "rolling moment", r.span),
-                                      ("Cn", "yawing moment", r.span)):
-                if k in o:
-                    val = o[k] * qs * (ref_len or 1.0) / (w * (ref_len or 1.0))
-                    g.append(val)
-                    self.eq.append(label)
+        if asymmetric:  # side force, rolling and yawing moments, as fractions of the weight
+            g += [o[k] * qs / w for k in ("CY", "Cl", "Cn") if k in o]
         power = o["power"] / 1000.0
         reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
         g = ca.vertcat(*g)
@@ -156,7 +149,7 @@ class _TrimNLP:
                 "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
         self._nlp, self._opts = nlp, opts
         self._solvers: dict = {}
-        self.solver = self.get_solver(False, None)
+        self.get_solver(False, None)  # build the cold solver now, with the NLP
 
     def get_solver(self, warm: bool, max_iter: int | None):
         """IPOPT on this NLP: cold, or warm-started from a neighbour's primal and dual solution,

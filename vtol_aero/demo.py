@@ -57,10 +57,6 @@ class Step:
         return "vtol-aero " + " ".join(shlex.quote(a) for a in self.argv)
 
 
-def _rel(out: Path, p: Path) -> str:
-    return str(p.relative_to(out))
-
-
 def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     b = BUDGETS[mode]
     m = out / "models"
@@ -187,7 +183,7 @@ def _table(tid: str, header: list, rows: list) -> str:
 def _img(out: Path, p: Path, alt: str) -> str:
     if not p.is_file():
         return f"<p class='missing'>(figure {html.escape(p.name)} was not written)</p>"
-    return f'<img src="{html.escape(_rel(out, p))}" alt="{html.escape(alt)}">'
+    return f'<img src="{html.escape(str(p.relative_to(out)))}" alt="{html.escape(alt)}">'
 
 
 def _cmd(st: Step) -> str:
