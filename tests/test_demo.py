@@ -67,7 +67,8 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     for f in ("report.html", "run.json", "geometry.png", "comparison/rmse.png",
               "comparison/scatter.png", "comparison/convergence.png", "comparison/rmse.csv",
               "trim_lowfi.csv", "trim_piml-a.csv", "corridor.png", "corridor.csv",
-              "transition.png", "transition.csv", "models/piml-a/model.json",
+              "transition.png", "transition.csv", "verify.csv", "verify.png",
+              "models/piml-a/model.json",
               "models/piml-b/weights.npz", "models/ann/model.json"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     run = json.loads((out / "run.json").read_text())
@@ -100,7 +101,18 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
         lo, hi = (c["speed_mps"][sel].min(), c["speed_mps"][sel].max()) if sel.any() else (
             np.nan, np.nan)
         assert np.allclose([_num(row[1]), _num(row[2])], [lo, hi], equal_nan=True)
-    # transition: duration and energy = the trapezoidal integral of the CSV's power
+    # verification: every model's trims on the reference model, as in verify.csv; a verdict of
+    # 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
+    v = _csv(out / "verify.csv")
+    assert set(v["model"]) == {"lowfi", "piml-a", "piml-b", "ann"}
+    assert len(t["verify"]) - 1 == len(v["model"]) == 12
+    for shown, k in zip(t["verify"][1:], range(len(v["model"])), strict=True):
+        assert shown[2] == v["verdict"][k]
+        if v["verdict"][k] in ("holds", "fails"):
+            res = np.abs([v["lift_residual"][k], v["drag_residual"][k], v["pitch_residual"][k]])
+            perr = abs(v["power_pred_W"][k] / v["power_oracle_W"][k] - 1.0)
+            assert (v["verdict"][k] == "holds") == bool(res.max() <= 0.02 and perr <= 0.05)
+        # transition: duration and energy = the trapezoidal integral of the CSV's power
     tr = _csv(out / "transition.csv")
     energy_kj = np.trapezoid(tr["power_W"], tr["time_s"]) / 1000.0
     shown = [float(v) for v in t["transition"][1]]
@@ -112,5 +124,5 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
 def test_demo_refuses_a_folder_that_holds_other_files(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("mine")
     assert main(["demo", "--quick", "-o", str(tmp_path)]) == 2
-    assert "holds no previous demo" in capsys.readouterr().err
+    assert "not an unchanged previous demo" in capsys.readouterr().err
     assert (tmp_path / "notes.txt").read_text() == "mine"  # nothing of the user's touched

@@ -1,5 +1,6 @@
 """Surrogates and training through the physics (issue 3, sections 3-4)."""
 
+import dataclasses
 import json
 
 import equinox as eqx
@@ -84,10 +85,13 @@ def test_bad_model_files_are_refused(tmp_path, default_model, data):
     with pytest.raises(ModelFileError, match="do not match the hash"):
         load_model(d)
     d2 = save_model(sur, tmp_path / "m2", aircraft=default_model.aircraft)
-    meta = json.loads((d2 / "model.json").read_text())
-    meta["aircraft"]["sha256"] = "0" * 64
-    (d2 / "model.json").write_text(json.dumps(meta))
+    other = dataclasses.replace(default_model.aircraft, sha256="0" * 64, source="other.toml")
     with pytest.raises(ModelFileError, match="trained on aircraft"):
+        load_model(d2, other)
+    meta = json.loads((d2 / "model.json").read_text())
+    meta["aircraft"]["sha256"] = "0" * 64  # an edit is caught by model.json's own hash
+    (d2 / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match="does not match the sha256"):
         load_model(d2)
     (d2 / "model.json").write_text("{not json")
     with pytest.raises(ModelFileError, match="not valid JSON"):

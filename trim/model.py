@@ -3,7 +3,6 @@ inputs, the outputs it returns, the box it can be trusted in, and the aircraft i
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import numpy as np
 
 from vtol_aero.aircraft import Aircraft, load_aircraft
 from vtol_aero.data import ModelFileError
-from vtol_aero.model import LowFidelityModel
+from vtol_aero.model import LowFidelityModel, require_float64
 from vtol_aero.paper import OUTPUTS, PAPER_INPUTS, paper_function
 
 __all__ = ["TrimModel", "LOWFI_BOX"]
@@ -23,6 +22,16 @@ LOWFI_BOX = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (0.0,
              "rpm_port": (0.0, 10000.0), "tilt_star_deg": (0.0, 110.0),
              "tilt_port_deg": (0.0, 110.0), "elevator_deg": (-15.0, 15.0),
              "rpm_hover": (0.0, 6000.0)}
+
+
+class _EnsembleMean:
+    """The mean of several surrogates' outputs: a pure JAX function of the 8 inputs."""
+
+    def __init__(self, members):
+        self.members = members
+
+    def __call__(self, x):
+        return sum(m(x) for m in self.members) / len(self.members)
 
 
 @dataclass(eq=False)
@@ -37,6 +46,8 @@ class TrimModel:
     cache: dict = field(default_factory=dict, repr=False)  # compiled solvers, one per problem
     # how a worker process rebuilds this model: ("lowfi", Aircraft) or ("folder", path, aircraft)
     origin: tuple | None = field(default=None, repr=False)
+    # an ensemble's spread: f(x (m, 8)) -> (m, k) standard deviation of the members (else None)
+    spread: object = field(default=None, repr=False)
 
     def __post_init__(self):
         missing = [o for o in ("CL", "CD", "Cm", "power") if o not in self.outputs]
@@ -44,11 +55,13 @@ class TrimModel:
             raise ValueError(f"TrimModel {self.name}: outputs {list(self.outputs)} lack "
                              f"{missing}; trim needs CL, CD, Cm and power. Fix: train the "
                              "surrogate with those outputs.")
+        require_float64(f"TrimModel {self.name}")
         fun = self.fun
         self._jit = jax.jit(lambda x: fun(x))  # a surrogate module is not hashable itself
 
     def evaluate(self, x) -> dict[str, float]:
         """Outputs at one input vector (8,), evaluated by JAX outside any optimiser."""
+        require_float64(f"TrimModel {self.name}")
         y = np.asarray(self._jit(np.asarray(x, dtype=float)))
         return dict(zip(self.outputs, map(float, y)))
 
@@ -77,20 +90,35 @@ class TrimModel:
     @staticmethod
     def load(folder, aircraft=None) -> TrimModel:
         """A model folder written by ``vtol-aero train``: the trusted box is its training rows'
-        range, recorded in model.json."""
-        from vtol_aero.training import load_model
+        range, recorded in model.json. An ensemble's folder gives the members' mean, and
+        :attr:`spread` their standard deviation."""
+        from vtol_aero.training import Ensemble, load_any, load_meta
 
-        sur = load_model(folder, aircraft)
-        meta = json.loads((Path(folder) / "model.json").read_text())
+        folder = Path(folder)
+        sur = load_any(folder, aircraft)
+        members = sur.members if isinstance(sur, Ensemble) else [sur]
+        first = folder / "member-0" if isinstance(sur, Ensemble) else folder
+        meta, _ = load_meta(first)  # checked against its recorded hash
         box = meta.get("trusted_box")
         if not box:
             raise ModelFileError(f"{folder}: model.json has no trusted_box (the training data's "
                                  "input ranges). Fix: retrain with 'vtol-aero train', which "
                                  "records it.")
+        try:
+            box = {k: (float(box[k][0]), float(box[k][1])) for k in PAPER_INPUTS}
+            if not all(np.isfinite(v).all() and v[0] <= v[1] for v in box.values()):
+                raise ValueError
+        except (KeyError, TypeError, ValueError, IndexError):
+            raise ModelFileError(f"{folder}: model.json's trusted_box is malformed (expected "
+                                 f"[lo, hi] for each of {list(PAPER_INPUTS)}). Fix: "
+                                 "retrain.") from None
         ac = aircraft if isinstance(aircraft, Aircraft) else (
             load_aircraft(aircraft) if aircraft else None)
-        model = TrimModel.from_surrogate(sur, {k: tuple(v) for k, v in box.items()}, ac,
-                                         name=Path(folder).name)
+        model = TrimModel.from_surrogate(members[0], box, ac, name=folder.name)
+        if len(members) > 1:
+            model = TrimModel(folder.name, _EnsembleMean(tuple(members)), model.outputs, box,
+                              model.aircraft)
+            model.spread = sur.spread
         model.origin = ("folder", str(folder), model.aircraft)
         return model
 
@@ -108,7 +136,7 @@ class TrimModel:
         folder = Path(scratch) / "model"
         save_model(self.fun, folder, extra={"trusted_box": {k: list(v) for k, v in
                                                             self.box.items()}},
-                   aircraft=self.aircraft)
+                   aircraft=self.aircraft, overwrite=True)
         return ("folder", str(folder), self.aircraft)
 
     @staticmethod

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vtol_aero.files import save_figure  # noqa: E402
+
 __all__ = ["plot_corridor", "plot_transition"]
 
 
@@ -38,7 +40,7 @@ def plot_corridor(res, path, title="transition corridor", ax=None, save=True):
         ax.legend(fontsize=7, loc="upper right")
     if own and save:
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
         plt.close(fig)
     return ax
 
@@ -81,7 +83,13 @@ def plot_transition(res, path, title="transition", corridor=None):
               f"duration {res.duration_s:.1f} s\n"
               f"energy {res.energy_J / 1000:.1f} kJ\nmax |a| {res.max_accel_g:.2f} g",
               fontsize=8, va="top")
-    fig.suptitle(title)
+    if res.ok:
+        fig.suptitle(title)
+    else:  # a failed schedule is marked on the figure, not only in the message
+        fig.suptitle(f"{title}: FAILED ({res.status}); NOT a valid schedule", color="#b00000",
+                     fontweight="bold")
+        fig.text(0.5, 0.5, "FAILED", fontsize=90, color="#b00000", alpha=0.15, ha="center",
+                 va="center", rotation=20)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

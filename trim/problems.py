@@ -25,10 +25,13 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from vtol_aero.files import write_text
+
 from .bridge import casadi_name, jax_function
 from .model import TrimModel
 
-__all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict"]
+__all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict",
+           "trim_residuals", "mass_properties"]
 
 G = 9.80665
 # penalty weights of the elastic trim NLP [kW per unit residual, a fraction of the weight]: the
@@ -217,25 +220,39 @@ class _TrimNLP:
 
     def residuals(self, x, gamma, mass_props):
         """The trim equations recomputed with the model's JAX function, outside the optimiser."""
-        m = self.model
-        o = m.evaluate(x)
-        ac = m.aircraft
-        r = ac.reference
-        w, dx, dz = mass_props
-        qs = 0.5 * ac.air.density * r.speed**2 * r.area
-        a = math.radians(x[1])
-        lift, drag = o["CL"] * qs, o["CD"] * qs
-        fx = -lift * math.sin(a) + drag * math.cos(a)
-        fz = lift * math.cos(a) + drag * math.sin(a)
-        res = {"lift - W cos(gamma)": lift / w - math.cos(gamma),
-               "drag + W sin(gamma)": drag / w + math.sin(gamma),
-               "pitching moment": (o["Cm"] * qs * r.chord + dz * fx - dx * fz) / (w * r.chord)}
-        if self.asym:
-            for k, label in (("CY", "side force"), ("Cl", "rolling moment"),
-                             ("Cn", "yawing moment")):
-                if k in o:
-                    res[label] = o[k] * qs / w
-        return res, o
+        o = self.model.evaluate(x)
+        return trim_residuals(self.model.aircraft, o, x, gamma, mass_props, self.asym), o
+
+
+def mass_properties(aircraft, mass: float | None = None, cg=None) -> tuple[float, float, float]:
+    """(weight [N], x and z of reference point minus cg [m]) that the trim equations take."""
+    m_kg = aircraft.mass.mass if mass is None else float(mass)
+    cg_v = np.asarray(aircraft.mass.cg if cg is None else cg, dtype=float)
+    d = np.asarray(aircraft.reference.point) - cg_v
+    return (m_kg * G, float(d[0]), float(d[2]))
+
+
+def trim_residuals(aircraft, o: dict, x, gamma: float, mass_props, asymmetric: bool = False):
+    """Steady-flight residuals of outputs ``o`` (coefficients on q_ref, any model: a surrogate,
+    the reference model, an external oracle) at inputs ``x`` (8,): lift - W cos(gamma), drag +
+    W sin(gamma) as fractions of the weight, the pitching moment about the cg as a fraction of
+    W c (and, asymmetric, side force, rolling and yawing moments as fractions of the weight)."""
+    r = aircraft.reference
+    w, dx, dz = mass_props
+    qs = 0.5 * aircraft.air.density * r.speed**2 * r.area
+    a = math.radians(x[1])
+    lift, drag = o["CL"] * qs, o["CD"] * qs
+    fx = -lift * math.sin(a) + drag * math.cos(a)
+    fz = lift * math.cos(a) + drag * math.sin(a)
+    res = {"lift - W cos(gamma)": lift / w - math.cos(gamma),
+           "drag + W sin(gamma)": drag / w + math.sin(gamma),
+           "pitching moment": (o["Cm"] * qs * r.chord + dz * fx - dx * fz) / (w * r.chord)}
+    if asymmetric:
+        for k, label in (("CY", "side force"), ("Cl", "rolling moment"),
+                         ("Cn", "yawing moment")):
+            if k in o:
+                res[label] = o[k] * qs / w
+    return res
 
 
 def _nlp(model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False) -> _TrimNLP:
@@ -276,11 +293,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
-    ac = model.aircraft
-    m_kg = ac.mass.mass if mass is None else float(mass)
-    cg_v = np.asarray(ac.mass.cg if cg is None else cg, dtype=float)
-    d = np.asarray(ac.reference.point) - cg_v
-    mass_props = (m_kg * G, float(d[0]), float(d[2]))
+    mass_props = mass_properties(model.aircraft, mass, cg)
     gamma_deg = math.degrees(flight_path_angle)
     lo_v, hi_v = model.box["speed"]
     nlp = _nlp(model, asymmetric, hessian, elastic)
@@ -435,8 +448,7 @@ class CorridorResult:
                              f"{self.alpha_deg[i, j]:.6g},{self.rpm_tilt[i, j]:.6g},"
                              f"{self.rpm_hover[i, j]:.6g},{self.elevator_deg[i, j]:.6g},"
                              f"\"{self.limit[i, j]}\"")
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines) + "\n")
+        write_text(path, "\n".join(lines) + "\n")
 
 
 _ROW_KEYS = ("power", "alpha", "rpm_t", "rpm_h", "elev")
@@ -521,7 +533,8 @@ def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
     shape = (len(tilts), len(speeds))
     if workers is None:
         workers = _default_workers(shape[0] * shape[1])
-    workers = max(1, min(int(workers), len(tilts)))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    workers = max(1, min(int(workers), len(tilts), cores or 1))  # no more than the cores
     t0 = time.perf_counter()
     bar = tqdm(total=shape[0] * shape[1], desc=f"corridor {model.name}", disable=not progress)
     if workers == 1:

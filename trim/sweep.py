@@ -143,6 +143,8 @@ def plot_sweep(rows: list[dict], parameter: str, path, speed=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from vtol_aero.files import save_figure
+
     fig, ax = plt.subplots(figsize=(6, 4))
     speeds = sorted({r["speed"] for r in rows}) if speed is None else [speed]
     for v in speeds:
@@ -156,5 +158,5 @@ def plot_sweep(rows: list[dict], parameter: str, path, speed=None):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from vtol_aero.files import write_text
+
 from .bridge import jax_function
 from .model import TrimModel
 from .problems import solve_trim
@@ -71,15 +73,14 @@ class TransitionResult:
     def to_csv(self, path):
         cols = ["time_s", "u_mps", "w_mps", "h_m", "x_m", "speed_mps", "alpha_deg", "rpm_star",
                 "rpm_port", "tilt_star_deg", "tilt_port_deg", "elevator_deg", "rpm_hover",
-                "power_W"]
+                "power_W", "status"]
         lines = [",".join(cols)]
         for k in range(len(self.time)):
             x = self.inputs[k]
             lines.append(",".join(f"{v:.6g}" for v in (
                 self.time[k], self.u[k], self.w[k], self.h[k], self.x[k], x[0], x[1], x[2], x[3],
-                x[4], x[5], x[6], x[7], self.power_W[k])))
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines) + "\n")
+                x[4], x[5], x[6], x[7], self.power_W[k])) + f",{self.status}")
+        write_text(path, "\n".join(lines) + "\n")
 
 
 def _guess(model: TrimModel, n: int, v_final: float, duration: float):

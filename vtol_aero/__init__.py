@@ -6,7 +6,11 @@ Table of contents of the public API:
 - :class:`LowFidelityModel`: BEMT propellers + blown-wing vortex lattice; its stages
   :meth:`~LowFidelityModel.propeller` and :meth:`~LowFidelityModel.airframe` meet at
   :class:`RotorState`
-- :class:`OperatingPoint`, :class:`Loads`, :data:`COEFFICIENTS`, :class:`InputError`
+- :class:`OperatingPoint`, :class:`Loads`, :data:`COEFFICIENTS`, :class:`InputError`,
+  :class:`PrecisionError`, :class:`GeometryWarning`
+- :mod:`vtol_aero.oracle`: the data's source (reference model or an external command) for
+  verifying optima
+- :mod:`vtol_aero.files`: results written without destroying anything (``--force`` to replace)
 - :mod:`vtol_aero.paper`: the paper's 7 (+ hover RPM) input interface on the default aircraft
 - :class:`ReferenceModel`: the higher-fidelity stand-in for the paper's CHARM data
 - :mod:`vtol_aero.data`: the dataset CSV format, validation, Latin-hypercube generation
@@ -18,15 +22,25 @@ Table of contents of the public API:
 
 import jax as _jax
 
-_jax.config.update("jax_enable_x64", True)  # float64 end to end
+# float64 end to end. NOTE: this turns 64-bit floats on for the whole process that imports
+# vtol_aero (JAX has one global switch); every public entry point refuses to run if it was turned
+# off again (PrecisionError)
+_jax.config.update("jax_enable_x64", True)
 
-from .aircraft import Aircraft, AircraftFileError, load_aircraft, parse_aircraft  # noqa: E402
+from .aircraft import (  # noqa: E402
+    Aircraft,
+    AircraftFileError,
+    GeometryWarning,
+    load_aircraft,
+    parse_aircraft,
+)
 from .model import (  # noqa: E402
     COEFFICIENTS,
     InputError,
     Loads,
     LowFidelityModel,
     OperatingPoint,
+    PrecisionError,
     RotorState,
 )
 from .reference import ReferenceModel  # noqa: E402
@@ -44,5 +58,7 @@ __all__ = [
     "Loads",
     "COEFFICIENTS",
     "InputError",
+    "PrecisionError",
+    "GeometryWarning",
     "ReferenceModel",
 ]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -39,6 +40,17 @@ DEFAULT_AIRCRAFT = "default"
 
 class AircraftFileError(ValueError):
     """An aircraft file that cannot be used, with the file, the key and the fix in the message."""
+
+
+class GeometryWarning(UserWarning):
+    """A geometry that is valid but probably not what was meant (a rotor hub inside a wing)."""
+
+
+# every surface's panels together (mirrored halves counted): the lattice holds about three dense
+# n x n float64 matrices (influence, LU factors, a temporary; 63 GB were asked for 51200 panels),
+# and the reference model refines the mesh 3x, so 4000 panels here need about 3.5 GB there
+MAX_PANELS = 4000
+LATTICE_BYTES_PER_PANEL2 = 24
 
 
 # --------------------------------------------------------------------------------------------
@@ -390,10 +402,15 @@ def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
             chord=_number(s, "chord", sctx, positive=True, unit=" [m]"),
             twist=math.radians(_number(s, "twist_deg", sctx, default=0.0, lo=-45, hi=45)),
         ))
-    for a, b in zip(sections, sections[1:], strict=False):
+    for i, (a, b) in enumerate(zip(sections, sections[1:], strict=False)):
         if np.linalg.norm(b.le - a.le) < 1e-9:
             raise ctx.fail("section", "two sections at the same leading edge",
                            "sections at distinct spanwise positions", "move or remove one")
+        if np.hypot(*(b.le - a.le)[1:]) < 1e-9:
+            raise ctx.fail(f"section[{i + 1}].le", list(b.le), "a leading edge that moves in y or "
+                           f"z from section[{i}] ({list(a.le)}); sections that differ only in x "
+                           "span nothing", "give the sections distinct spanwise (y) or, for a "
+                           "fin, vertical (z) positions")
     controls = []
     for i, c in enumerate(t.get("control", [])):
         cctx = ctx.sub(f"control[{i}]")
@@ -524,6 +541,27 @@ def _parse_body(t: dict, ctx: _Ctx) -> Body:
                 length=length, diameter=diameter)
 
 
+def _inside_surface(point, srf) -> bool:
+    """Whether ``point`` lies inside the thin slab of one surface: between two sections in span,
+    between leading and trailing edge, within 5 % of the local chord of its mean plane."""
+    halves = [1.0, -1.0] if srf.mirror else [1.0]
+    for sign in halves:
+        p = np.array(point, dtype=float) * np.array([1.0, sign, 1.0])
+        for a, b in zip(srf.sections, srf.sections[1:], strict=False):
+            d = (b.le - a.le)[1:]
+            span2 = float(d @ d)
+            t = float((p[1:] - a.le[1:]) @ d) / span2
+            if not 0.0 <= t <= 1.0:
+                continue
+            le = a.le + t * (b.le - a.le)
+            chord = a.chord + t * (b.chord - a.chord)
+            normal = np.array([-d[1], d[0]]) / np.sqrt(span2)  # in the y-z plane
+            off = abs(float((p[1:] - le[1:]) @ normal))
+            if le[0] <= p[0] <= le[0] + chord and off <= 0.05 * chord:
+                return True
+    return False
+
+
 def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Aircraft:
     """Validate a TOML document already read into a dict and return the :class:`Aircraft`."""
     ctx = _Ctx(source)
@@ -552,6 +590,20 @@ def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Ai
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise ctx.fail("name", name, "a string", 'write name = "my aircraft"')
+    n_panels = sum(s.panels_chord * s.panels_span * (2 if s.mirror else 1) for s in surfaces)
+    if n_panels > MAX_PANELS:
+        gb = LATTICE_BYTES_PER_PANEL2 * n_panels**2 / 1e9
+        raise AircraftFileError(f"{source}: {n_panels} lattice panels in all (panels_chord x "
+                                f"panels_span, mirrored halves counted); at most {MAX_PANELS}. "
+                                f"The lattice would need about {gb:.1f} GB (the reference model "
+                                f"{9 * gb:.0f} GB). Fix: lower panels_chord or panels_span.")
+    for r in rotors:
+        for srf in surfaces:
+            if _inside_surface(r.hub, srf):
+                warnings.warn(f"{source}: rotor '{r.name}' has its hub {list(r.hub)} inside "
+                              f"surface '{srf.name}' (within its planform and 5 % of the chord "
+                              "of its plane); the model will not stop you, but check the hub "
+                              "position.", GeometryWarning, stacklevel=2)
     return Aircraft(
         name=name,
         source=source,
@@ -589,4 +641,8 @@ def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise AircraftFileError(f"{source}: not valid TOML ({exc}). Fix: check the syntax near "
                                 "the position given.") from None
+    except RecursionError:
+        raise AircraftFileError(f"{source}: tables or arrays nested too deeply to read. Fix: "
+                                "an aircraft file nests a few levels at most; check the "
+                                "file.") from None
     return parse_aircraft(data, source=source, sha256=hashlib.sha256(raw).hexdigest())

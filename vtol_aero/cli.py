@@ -11,12 +11,41 @@ import argparse
 import json
 import math
 import sys
+import warnings
 
 import numpy as np
 
-from .aircraft import AircraftFileError
+from .aircraft import AircraftFileError, GeometryWarning
 from .data import DataError, ModelFileError
-from .model import COEFFICIENTS, InputError, LowFidelityModel
+from .files import OutputError, check_outputs, replace_folder, staging_folder, write_text
+from .model import COEFFICIENTS, InputError, LowFidelityModel, PrecisionError, validity_notes
+
+MAX_CORRIDOR_CELLS = 50_000
+MAX_TRANSITION_NODES = 1000
+# the transition NLP's memory grows about linearly with the nodes: 36 GB asked for 100000 nodes
+# (measured, issue 11), so about 0.36 MB a node
+TRANSITION_BYTES_PER_NODE = 360e3
+
+
+class _FloatLike:
+    """argparse's test for 'a negative number, not an option': anything Python's float() reads
+    (-1.5e-13, -inf, -1_000), where argparse's own pattern knows only -1 and -1.5."""
+
+    @staticmethod
+    def match(text: str) -> bool:
+        if not text.startswith("-"):
+            return False
+        try:
+            float(text)
+        except ValueError:
+            return False
+        return True
+
+
+class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _FloatLike()
 
 EPILOG_EVALUATE = """examples:
   vtol-aero evaluate --speed 30 --alpha-deg 3 --rpm tilt=6000 --deflect-deg elevator=2
@@ -64,6 +93,14 @@ EPILOG_TRANSITION = """examples:
   vtol-aero transition --model models/piml-a --final-speed 35 --nodes 60 --objective energy
   vtol-aero transition --objective time --max-accel-g 0.25 -o fast.png
   vtol-aero transition --model models/piml-a --corridor corridor.csv -o transition.png
+"""
+
+EPILOG_VERIFY = """examples:
+  vtol-aero verify --model models/piml-a --model lowfi -o verify.png
+  vtol-aero verify --model models/piml-a --speed 0,15,30,45 --json
+  vtol-aero verify --model models/piml-a --oracle "python my_cfd_wrapper.py" --oracle-timeout 7200
+(the oracle is run as COMMAND INPUTS.csv OUTPUTS.csv; docs/oracle.md has a tiny example)
+exit status 0 when every trim a model claims holds on the oracle, 1 when one does not
 """
 
 EPILOG_DEMO = """examples:
@@ -145,6 +182,10 @@ def loads_to_dict(model: LowFidelityModel, op, loads) -> dict:
         "q_ref_Pa": model.q_ref,
         "power_W": _num(loads.power),
         "cl_max_ratio": _num(loads.cl_max_ratio),
+        "stalled_strips": int(np.sum(np.abs(np.asarray(loads.strip_cl))
+                                     > np.asarray(model.vlm.strip_cl_max)))
+        if model.vlm is not None else 0,
+        "validity_notes": validity_notes(model, op, loads),
         "rotors": {
             n: {"thrust_N": _num(rs.thrust[i]), "torque_N_m": _num(rs.torque[i]),
                 "power_W": _num(loads.rotor_power[i]), "induced_axial_mps": _num(rs.va[i]),
@@ -171,6 +212,8 @@ def _print_table(d: dict) -> None:
     for n, r in d["rotors"].items():
         print(f"{n:10s}{d['inputs']['rpm'][n]:8.0f}{f(r['thrust_N'])}{f(r['torque_N_m'])}"
               f"{f(r['power_W'])}{r['induced_axial_mps']:9.3f}{r['induced_tangential_mps']:9.3f}")
+    for note in d["validity_notes"]:
+        print(f"\nNOTE: {note}")
 
 
 def cmd_evaluate(args) -> int:
@@ -186,6 +229,7 @@ def cmd_evaluate(args) -> int:
 def cmd_view(args) -> int:
     from .plotting import plot_aircraft
 
+    check_outputs([args.output], args.force)
     model, op, loads = _point(args)
     plot_aircraft(model, op, loads, args.output)
     if not args.quiet:
@@ -223,6 +267,12 @@ def cmd_data_generate(args) -> int:
 
     if args.samples < 2:
         raise InputError(f"--samples {args.samples}: expected at least 2.")
+    if args.samples > 100_000:
+        raise InputError(f"--samples {args.samples}: at most 100000 rows per file (about 0.3 s "
+                         "each on 2 cores). Fix: generate in several files.")
+    if args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected a positive integer.")
+    check_outputs([args.out], args.force)
     ds = generate(args.samples, bounds=_bounds(args.bounds), seed=args.seed,
                   aircraft=args.aircraft, workers=args.workers, progress=not args.quiet,
                   command="vtol-aero " + " ".join(sys.argv[1:]),
@@ -253,19 +303,32 @@ def cmd_data_check(args) -> int:
 
 
 def _train_rows(ds):
-    """The rows to train on: the train split, or every usable row when no split is marked."""
+    """The rows to train on: the train split; with no split marked, every usable row that is not
+    labelled validation. Rows labelled validation are never trained on."""
     tr = ds.part("train")
-    return tr if len(tr) else ds.usable
+    if len(tr):
+        return tr
+    usable = ds.usable
+    unlabelled = usable.select(usable.split == "-")
+    if len(unlabelled) == 0 and len(usable):
+        raise DataError(f"{ds.source}: every usable row is labelled 'validation'; none is left "
+                        "to train on. Fix: label training rows 'train' in the split column (or "
+                        "'-' for unlabelled rows).")
+    return unlabelled
 
 
 def cmd_train(args) -> int:
-    from pathlib import Path
-
     from .data import load_dataset
+    from .files import check_outputs
     from .paper import PAPER_INPUTS
     from .surrogates import SurrogateConfig
     from .training import TrainConfig, save_model, train
 
+    if args.ensemble < 1:
+        raise InputError(f"--ensemble {args.ensemble}: expected at least 1 member.")
+    if args.steps < 1:
+        raise InputError(f"--steps {args.steps}: expected at least 1.")
+    check_outputs([args.out], force=args.force, folders=True)  # before minutes of training
     ds = load_dataset(args.data)
     outputs = tuple(args.outputs.split(",")) if args.outputs else ds.output_names
     tr = _train_rows(ds)
@@ -275,42 +338,41 @@ def cmd_train(args) -> int:
     model = LowFidelityModel(args.aircraft)
     cfg = SurrogateConfig(kind=args.model, outputs=outputs, width=args.width, depth=args.depth,
                           activation=args.activation)
-    members = args.ensemble
-    for k in range(members):
+    # trusted box: the dataset's declared sampling bounds, narrowed to the rows' range where the
+    # rows do not reach them
+    box = {}
+    for i, k in enumerate(PAPER_INPUTS):
+        lo, hi = float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())
+        dlo, dhi = ds.bounds.get(k, (lo, hi))
+        span = max(dhi - dlo, 1e-12)
+        box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
+    members, hists, extras = [], [], []
+    for k in range(args.ensemble):
         seed = args.seed + k
         tc = TrainConfig(steps=args.steps, seed=seed, learning_rate=args.learning_rate,
                          time_budget_s=args.time_budget)
         sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
-        out = Path(args.out) / f"member-{k}" if members > 1 else Path(args.out)
-        # trusted box: the dataset's declared sampling bounds, narrowed to the rows' range
-        # where the rows do not reach them
-        box = {}
-        for i, k in enumerate(PAPER_INPUTS):
-            lo, hi = float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())
-            dlo, dhi = ds.bounds.get(k, (lo, hi))
-            span = max(dhi - dlo, 1e-12)
-            box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
-        save_model(sur, out, hist, extra={"data": {"source": ds.source, "rows": len(tr),
-                                                   "header": ds.header},
-                                          "trusted_box": box,
-                                          "seed": seed, "command": "vtol-aero " + " ".join(
-                                              sys.argv[1:])}, aircraft=model.aircraft)
-        _say(args, f"wrote {out}: {args.model}, seed {seed}, {hist.stopped}, "
-                   f"{hist.time_s:.0f} s")
+        members.append(sur)
+        hists.append(hist)
+        extras.append({"data": {"source": ds.source, "rows": len(tr), "header": ds.header},
+                       "trusted_box": box, "seed": seed,
+                       "command": "vtol-aero " + " ".join(sys.argv[1:])})
+        _say(args, f"trained {args.model}, seed {seed}, {hist.stopped}, {hist.time_s:.0f} s")
+    if args.ensemble == 1:
+        save_model(members[0], args.out, hists[0], extras[0], aircraft=model.aircraft,
+                   overwrite=args.force)
+    else:
+        save_model(members, args.out, hists, extras, aircraft=model.aircraft,
+                   overwrite=args.force)
+    _say(args, f"wrote {args.out}")
     return 0
 
 
 def _load_any(path, aircraft):
-    """A saved model folder, or a folder of member-* folders (an ensemble)."""
-    from pathlib import Path
+    """A saved model folder, or an ensemble's folder."""
+    from .training import load_any
 
-    from .training import Ensemble, load_model
-
-    p = Path(path)
-    members = sorted(p.glob("member-*"))
-    if members:
-        return Ensemble([load_model(m, aircraft) for m in members])
-    return load_model(p, aircraft)
+    return load_any(path, aircraft)
 
 
 def cmd_evaluate_model(args) -> int:
@@ -325,6 +387,7 @@ def cmd_evaluate_model(args) -> int:
     from .surrogates import PimlA, PimlB
     from .training import Ensemble
 
+    check_outputs([args.output], args.force, folders=True)
     ds = load_dataset(args.data)
     part = ds.usable if args.split == "all" else ds.part(args.split)
     if len(part) == 0:
@@ -351,8 +414,8 @@ def cmd_evaluate_model(args) -> int:
         preds[name] = p
         table[name] = np.sqrt(np.mean((p - truth) ** 2, axis=0))
     std = truth.std(axis=0)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
+    final = Path(args.output)
+    out = staging_folder(final)  # written whole, then renamed into place
     lines = ["model," + ",".join(outputs)] + [
         f"{n}," + ",".join(f"{v:.6g}" for v in t) for n, t in table.items()]
     lines.append("data_std," + ",".join(f"{v:.6g}" for v in std))
@@ -385,6 +448,8 @@ def cmd_evaluate_model(args) -> int:
             plot_corrections(speed, ["va star", "va port", "va hover", "vt star", "vt port",
                                      "vt hover"], dv, out / f"{name}_induced_corrections.png",
                              f"{name}: induced-velocity correction", "m/s")
+    replace_folder(out, final)
+    out = final
     if args.json:
         print(json.dumps({"rows": len(part), "split": args.split, "outputs": list(outputs),
                           "rmse": {n: dict(zip(outputs, map(float, t)))
@@ -421,26 +486,36 @@ def _floats(text, what):
     return vals
 
 
-def _grid(text, what):
+def _grid(text, what, max_points: int = 1000):
     lo, _, rest = text.partition(":")
     hi, _, step = rest.partition(":")
     try:
         lo, hi, step = float(lo), float(hi), float(step)
+        if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(step)):
+            raise ValueError
         if step <= 0 or hi < lo:
             raise ValueError
     except ValueError:
-        raise InputError(f"--{what} {text!r}: expected LO:HI:STEP with STEP > 0, e.g. "
+        raise InputError(f"--{what} {text!r}: expected finite LO:HI:STEP with STEP > 0, e.g. "
                          f"--{what} 0:45:1") from None
+    n = math.floor((hi - lo) / step + 0.5) + 1  # counted before anything is allocated
+    if n > max_points:
+        raise InputError(f"--{what} {text!r}: {n} points; at most {max_points} per axis. Fix: "
+                         "use a larger STEP.")
     return np.arange(lo, hi + 0.5 * step, step)
 
 
 def cmd_trim(args) -> int:
     from trim import solve_trim
 
+    out = args.out if args.out or args.json else "trim.csv"
+    check_outputs([out], args.force)
+    speeds = _floats(args.speed, "speed")
+    if len(speeds) > 1000:
+        raise InputError(f"--speed: {len(speeds)} speeds; at most 1000 per call.")
     model = _trim_model(args)
     gamma = math.radians(args.gamma_deg)
-    results = [solve_trim(model, v, gamma, asymmetric=args.asymmetric)
-               for v in _floats(args.speed, "speed")]
+    results = [solve_trim(model, v, gamma, asymmetric=args.asymmetric) for v in speeds]
     rows = ["speed_mps,gamma_deg,status,power_W,alpha_deg,rpm_star,rpm_port,rpm_hover,"
             "tilt_star_deg,tilt_port_deg,elevator_deg,max_residual,message"]
     for r in results:
@@ -449,8 +524,8 @@ def cmd_trim(args) -> int:
         rows.append(f"{r.speed:g},{r.flight_path_angle_deg:g},{r.status},{r.power_W:.6g},"
                     f"{x[1]:.6g},{x[2]:.6g},{x[3]:.6g},{x[7]:.6g},{x[4]:.6g},{x[5]:.6g},"
                     f"{x[6]:.6g},{res:.3g},\"{r.message}\"")
-    with open(args.out, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(rows) + "\n")
+    if out:
+        write_text(out, "\n".join(rows) + "\n")
     if args.json:
         print(json.dumps([r.to_dict() for r in results], indent=2))
     else:
@@ -462,7 +537,8 @@ def cmd_trim(args) -> int:
                   f"{x[7]:9.0f} {x[4]:6.1f} {x[6]:6.2f}")
             if not r.ok:
                 print(f"       {r.message}")
-        _say(args, f"wrote {args.out}")
+        if out:
+            _say(args, f"wrote {out}")
     return 0 if all(r.ok for r in results) else 1
 
 
@@ -470,11 +546,17 @@ def cmd_corridor(args) -> int:
     from trim import corridor
     from trim.plots import plot_corridor
 
-    model = _trim_model(args)
-    res = corridor(model, _grid(args.speeds, "speeds"), _grid(args.tilts, "tilts"),
-                   hover_rotors=not args.no_hover_rotors, progress=not args.quiet,
-                   workers=_workers(args.workers))
+    speeds, tilts = _grid(args.speeds, "speeds"), _grid(args.tilts, "tilts")
+    if len(speeds) * len(tilts) > MAX_CORRIDOR_CELLS:
+        raise InputError(f"--speeds {args.speeds} --tilts {args.tilts}: {len(speeds)} x "
+                         f"{len(tilts)} = {len(speeds) * len(tilts)} cells; at most "
+                         f"{MAX_CORRIDOR_CELLS} (about 25 ms each). Fix: use coarser steps.")
     csv_path = args.output.rsplit(".", 1)[0] + ".csv"
+    check_outputs([args.output, csv_path], args.force)
+    workers = _workers(args.workers)
+    model = _trim_model(args)
+    res = corridor(model, speeds, tilts, hover_rotors=not args.no_hover_rotors,
+                   progress=not args.quiet, workers=workers)
     res.to_csv(csv_path)
     plot_corridor(res, args.output, title=f"transition corridor, {model.name} model"
                   + (" (hover rotors stopped)" if args.no_hover_rotors else ""))
@@ -492,7 +574,10 @@ def cmd_corridor(args) -> int:
 
 
 def _workers(text):
-    """--workers: 'auto' (one per core for large grids) or a positive count."""
+    """--workers: 'auto' (one per core for large grids) or a positive count, capped at the cores
+    this process may use."""
+    import os
+
     if text == "auto":
         return None
     try:
@@ -501,6 +586,11 @@ def _workers(text):
             raise ValueError
     except ValueError:
         raise InputError(f"--workers {text!r}: expected 'auto' or a positive integer.") from None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if n > (cores or 1):
+        print(f"vtol-aero: --workers {n}: this machine has {cores} cores; using {cores}.",
+              file=sys.stderr)
+        n = cores or 1
     return n
 
 
@@ -509,7 +599,34 @@ def cmd_transition(args) -> int:
     from trim.plots import plot_transition
     from trim.transition import transition
 
+    # the cheap checks first: nothing below may fail after minutes of corridor
+    if not 3 <= args.nodes <= MAX_TRANSITION_NODES:
+        est = args.nodes * TRANSITION_BYTES_PER_NODE / 2**30
+        raise InputError(f"--nodes {args.nodes}: expected 3 to {MAX_TRANSITION_NODES} "
+                         f"collocation nodes" + (f" (about {est:.1f} GiB of memory for "
+                                                 f"{args.nodes})" if args.nodes > 3 else "")
+                         + ". Fix: 20-100 nodes are typical.")
+    for flag, v in (("--max-accel-g", args.max_accel_g), ("--tilt-rate-deg-s",
+                    args.tilt_rate_deg_s), ("--altitude-band", args.altitude_band),
+                    ("--final-speed", args.final_speed)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} {v:g}: expected a finite number > 0.")
+    if args.time_limit is not None and not (math.isfinite(args.time_limit)
+                                            and args.time_limit > 0):
+        raise InputError(f"--time-limit {args.time_limit:g}: expected seconds > 0.")
+    csv_path = args.output.rsplit(".", 1)[0] + ".csv"
+    check_outputs([args.output, csv_path] + ([csv_path.rsplit(".", 1)[0] + "_verify.csv"]
+                                             if args.verify else []), args.force)
+    if args.verify:
+        args.oracle = args.verify
+        oracle = _oracle(args)
+    workers = _workers(args.workers)
     model = _trim_model(args)
+    lo_v, hi_v = model.box["speed"]
+    if not lo_v <= args.final_speed <= hi_v:
+        raise InputError(f"--final-speed {args.final_speed:g}: outside the {model.name} model's "
+                         f"trusted speed range [{lo_v:g}, {hi_v:g}] m/s. Fix: give a speed in "
+                         "that range.")
     corr = None
     if args.corridor:
         from trim import CorridorResult
@@ -527,13 +644,18 @@ def cmd_transition(args) -> int:
         # background
         corr = corridor(model, np.arange(0.0, args.final_speed + 1e-9, 2.5),
                         np.arange(0.0, 110.0 + 1e-9, 10.0), progress=not args.quiet,
-                        workers=_workers(args.workers))
+                        workers=workers)
     res = transition(model, v_final=args.final_speed, nodes=args.nodes, objective=args.objective,
                      max_accel_g=args.max_accel_g, tilt_rate_deg_s=args.tilt_rate_deg_s,
                      altitude_band_m=args.altitude_band, corridor=corr,
                      max_time_s=args.time_limit)
+    ver = None
+    if args.verify and len(res.time):
+        from trim.verify import verify_schedule
+
+        ver = verify_schedule(model, res, oracle, args.tol, args.power_tol)
+        ver.to_csv(csv_path.rsplit(".", 1)[0] + "_verify.csv")
     if len(res.time):
-        csv_path = args.output.rsplit(".", 1)[0] + ".csv"
         res.to_csv(csv_path)
         plot_transition(res, args.output, title=f"{args.objective} transition, {model.name}",
                         corridor=corr)
@@ -542,12 +664,72 @@ def cmd_transition(args) -> int:
                           "duration_s": _num(res.duration_s), "energy_J": _num(res.energy_J),
                           "max_accel_g": _num(res.max_accel_g),
                           "dynamics_defect_mps": _num(res.defects),
-                          "solve_time_s": res.solve_time_s}, indent=2))
+                          "solve_time_s": res.solve_time_s,
+                          "verification": json.loads(ver.to_json()) if ver else None}, indent=2))
     else:
         print(res.message)
+        if ver:
+            s = ver.summary()[model.name]
+            print(f"on {ver.oracle}: {s['holds']} of {s['points']} nodes hold (force mismatch "
+                  f"within {args.tol:g} of W, power within {args.power_tol:g}); worst force "
+                  f"mismatch {s['worst_residual']:.3g}, worst power error "
+                  f"{s['worst_power_error']:.3g}")
         if len(res.time):
             _say(args, f"wrote {args.output} and {csv_path} (solve {res.solve_time_s:.0f} s)")
     return 0 if res.ok else 1
+
+
+def _oracle(args):
+    from .oracle import make_oracle
+
+    if not (math.isfinite(args.oracle_timeout) and args.oracle_timeout > 0):
+        raise InputError(f"--oracle-timeout {args.oracle_timeout:g}: expected seconds > 0.")
+    return make_oracle(args.oracle, args.aircraft, args.oracle_timeout,
+                       progress=not args.quiet)
+
+
+def cmd_verify(args) -> int:
+    from trim import solve_trim
+    from trim.verify import Verification, plot_verification, verify_trims
+
+    for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} {v:g}: expected a fraction > 0, e.g. 0.02 for 2 %.")
+    speeds = _floats(args.speed, "speed")
+    if len(speeds) > 200:
+        raise InputError(f"--speed: {len(speeds)} speeds; at most 200 per call.")
+    csv_out = args.out if args.out or args.json else "verify.csv"
+    check_outputs([csv_out, args.output], args.force)
+    oracle = _oracle(args)
+    models = args.model or ["lowfi"]
+    points, messages, t_oracle = [], [], 0.0
+    for name in models:
+        args.model = name
+        model = _trim_model(args)
+        results = [solve_trim(model, v) for v in speeds]
+        ver = verify_trims(model, results, oracle, args.tol, args.power_tol, spread=model.spread)
+        points += ver.points
+        messages.append(f"{model.name}: {ver.oracle_message}")
+        t_oracle += ver.oracle_time_s
+    ver = Verification(points, oracle.name, args.tol, args.power_tol, "; ".join(messages),
+                       t_oracle)
+    if csv_out:
+        ver.to_csv(csv_out)
+    if args.output:
+        plot_verification(ver, args.output)
+    if args.json:
+        print(ver.to_json())
+    else:
+        print(f"trims verified on {oracle.name} (residuals: fractions of W, pitch of W c; "
+              f"holds: all within {args.tol:g} and power within {args.power_tol:g})")
+        print(ver.table())
+        for name, s in ver.summary().items():
+            print(f"{name}: {s['holds']} of {s['points']} hold, {s['fails']} fail, "
+                  f"{s['no_trim']} without a trim, {s['oracle_failed']} oracle failures; worst "
+                  f"residual {s['worst_residual']:.3g}, worst power error "
+                  f"{s['worst_power_error']:.3g}")
+        _say(args, f"wrote {', '.join(p for p in (csv_out, args.output) if p)}")
+    return 0 if ver.holds else 1
 
 
 def cmd_demo(args) -> int:
@@ -559,7 +741,7 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vtol-aero", description="Tilt-rotor eVTOL aerodynamics: low-fidelity physics "
         "(BEMT + blown-wing vortex lattice) in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -580,6 +762,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG_VIEW, formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_point_args(p)
     p.add_argument("-o", "--output", default="geometry.png", help="PNG file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_view)
 
@@ -596,6 +779,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--train-fraction", type=float, default=None,
                    help="label every usable row, this fraction as train (default: 70 / 17)")
     q.add_argument("--out", required=True, help="CSV file to write")
+    q.add_argument("--force", action="store_true", help="replace an existing file")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_data_generate)
     q = dsub.add_parser("check", help="validate a dataset CSV and summarise it",
@@ -619,6 +803,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=int, default=None, help="hidden layers (paper's default)")
     p.add_argument("--activation", default="tanh")
     p.add_argument("--time-budget", type=float, default=None, help="seconds per member")
+    p.add_argument("--force", action="store_true", help="replace an existing model folder")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
 
@@ -630,6 +815,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="validation", choices=["validation", "train", "all"])
     p.add_argument("--aircraft", default="default", help="aircraft of the low-fidelity baseline")
     p.add_argument("-o", "--output", default="model-evaluation", help="folder for CSV + figures")
+    p.add_argument("--force", action="store_true", help="replace an existing folder")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate_model)
@@ -642,7 +828,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle [deg]")
     p.add_argument("--asymmetric", action="store_true",
                    help="free differential tilt and RPM; also balance CY, Cl, Cn")
-    p.add_argument("--out", default="trim.csv", help="CSV file to write")
+    p.add_argument("--out", default=None,
+                   help="CSV file to write (default trim.csv; with --json, none unless given)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_trim)
@@ -658,6 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes sharing the tilt rows: 'auto' (one per core for grids of "
                         "400 cells or more) or a number")
     p.add_argument("-o", "--output", default="corridor.png", help="PNG (a CSV is written beside)")
+    p.add_argument("--force", action="store_true", help="replace existing files")
     p.add_argument("--json", action="store_true", help="print the speed range per tilt as JSON")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_corridor)
@@ -682,11 +871,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", default="auto", help="processes for the corridor")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="stop IPOPT after this wall time (the result is then 'failed')")
+    p.add_argument("--verify", default=None, metavar="ORACLE",
+                   help="re-evaluate every node on 'reference' or a command (see verify); "
+                        "writes NAME_verify.csv beside the CSV")
+    _add_oracle_tolerances(p)
     p.add_argument("-o", "--output", default="transition.png", help="PNG (a CSV beside it)")
+    p.add_argument("--force", action="store_true", help="replace existing files")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_transition)
+    p = sub.add_parser("verify", help="trim with each model, then check every trim on the data's "
+                       "source (reference model or your solver)", epilog=EPILOG_VERIFY,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", action="append", default=None,
+                   help="'lowfi' or a saved model folder; repeatable (default lowfi)")
+    p.add_argument("--speed", default="0,5,10,15,20,25,30,35,40,45",
+                   help="comma-separated speeds [m/s]")
+    p.add_argument("--oracle", default="reference",
+                   help="'reference' (the bundled data's source) or a command line that reads "
+                        "an inputs CSV and writes an outputs CSV (docs/oracle.md)")
+    _add_oracle_tolerances(p)
+    p.add_argument("--out", default=None,
+                   help="CSV file (default verify.csv; with --json, none unless given)")
+    p.add_argument("-o", "--output", default=None, help="PNG: residual against speed per model")
+    p.add_argument("--force", action="store_true", help="replace existing files")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_verify)
     return parser
+
+
+def _add_oracle_tolerances(p):
+    p.add_argument("--oracle-timeout", type=float, default=3600.0, metavar="SECONDS",
+                   help="stop an external oracle after this long (its returned rows are kept)")
+    p.add_argument("--tol", type=float, default=0.02,
+                   help="force residual tolerance, fraction of W (and W c for pitch)")
+    p.add_argument("--power-tol", type=float, default=0.05,
+                   help="power tolerance, fraction of the oracle's power")
 
 
 def cli_reference() -> str:
@@ -721,8 +943,17 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what made this run (demo records it)
     try:
-        return args.func(args)
-    except (AircraftFileError, InputError, DataError, ModelFileError) as exc:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", GeometryWarning)
+            code = args.func(args)
+        for w in caught:  # geometry notes: one line each, after the result
+            if issubclass(w.category, GeometryWarning):
+                print(f"vtol-aero: warning: {w.message}", file=sys.stderr)
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        return code
+    except (AircraftFileError, InputError, DataError, ModelFileError, OutputError,
+            PrecisionError) as exc:  # (OracleError is a DataError)
         print(f"vtol-aero: error: {exc}", file=sys.stderr)
         return 2
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import write_text
 from .paper import OUTPUTS, PAPER_BOUNDS, PAPER_INPUTS
 
 __all__ = ["Dataset", "DataError", "load_dataset", "save_dataset", "generate", "UNITS",
@@ -120,7 +121,14 @@ def load_dataset(path: str | Path, check_bounds: bool = True) -> Dataset:
     if not p.is_file():
         raise DataError(f"{p}: no such file. Fix: give the path of a dataset CSV, or 'paper' / "
                         "'trim' for the bundled synthetic datasets.")
-    return _parse(p.read_text(encoding="utf-8"), str(p), check_bounds)
+    raw = p.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise DataError(f"{p}, line {line}: byte {raw[exc.start:exc.start + 1]!r} is not UTF-8 "
+                        "text. Fix: save the file as UTF-8 (comments included).") from None
+    return _parse(text, str(p), check_bounds)
 
 
 def bundled(name: str = "paper") -> Dataset:
@@ -269,7 +277,7 @@ def save_dataset(ds: Dataset, path: str | Path) -> None:
     for i in range(len(ds)):
         w.writerow([f"{v:.10g}" for v in ds.inputs[i]] + [f"{v:.10g}" for v in ds.outputs[i]]
                    + [ds.status[i], ds.split[i]] + [f"{ds.extra[k][i]:.3g}" for k in extra])
-    Path(path).write_text("\n".join(lines) + "\n" + buf.getvalue(), encoding="utf-8")
+    write_text(path, "\n".join(lines) + "\n" + buf.getvalue())
 
 
 def split_usable(status, seed: int, n_train: int = 70, n_validation: int = 17,

@@ -11,8 +11,10 @@ dataset). The steps:
    alongside;
 4. ``trim``: hover, mid-transition and cruise, with the low-fidelity model and with PIML-A (the
    trained network through the CasADi bridge);
-5. ``corridor``: PIML-A's transition corridor;
-6. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
+5. ``verify``: every model's trims at several speeds re-evaluated on the reference model (the
+   data's source): do they hold?
+6. ``corridor``: PIML-A's transition corridor;
+7. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
 
 The report (``report.html``, static) takes every number it shows from the CSV files the steps
 wrote, and ``run.json`` records the command, versions, seed, budgets and each step's time.
@@ -36,9 +38,11 @@ __all__ = ["run_demo", "BUDGETS"]
 # (full, quick): what each step may spend. Steps and budgets are stated in the report.
 BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
-             "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0},
+             "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
+             "verify_speeds": "0,5,10,15,20,25,30,35,40,45"},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
-              "speeds": "0:45:3", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0},
+              "speeds": "0:45:3", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
+              "verify_speeds": "0,15,35"},
 }
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
 FINAL_SPEED = 35.0
@@ -52,9 +56,14 @@ class Step:
     code: int | None = None
     error: str = ""
 
+    shown: str = ""  # the folder written into, as the user named it (steps run in a staging one)
+    staging: str = ""
+
     @property
     def command(self) -> str:
-        return "vtol-aero " + " ".join(shlex.quote(a) for a in self.argv)
+        argv = [a.replace(self.staging, self.shown, 1) if self.staging and a.startswith(
+            self.staging) else a for a in self.argv]
+        return "vtol-aero " + " ".join(shlex.quote(a) for a in argv)
 
 
 def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
@@ -74,6 +83,10 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     for name, model in (("lowfi", "lowfi"), ("piml-a", str(m / "piml-a"))):
         steps.append(Step(f"trim {name}", ["trim", "--model", model, "--speed", TRIM_SPEEDS,
                                            "--out", str(out / f"trim_{name}.csv")]))
+    steps.append(Step("verify", ["verify", "--model", "lowfi", "--model", str(m / "piml-a"),
+                                 "--model", str(m / "piml-b"), "--model", str(m / "ann"),
+                                 "--speed", b["verify_speeds"], "--out", str(out / "verify.csv"),
+                                 "-o", str(out / "verify.png"), "--quiet"]))
     steps.append(Step("corridor", ["corridor", "--model", str(m / "piml-a"), "--speeds",
                                    b["speeds"], "--tilts", b["tilts"], "--workers", workers,
                                    "-o", str(out / "corridor.png")]))
@@ -85,28 +98,42 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     return steps
 
 
-_ARTEFACTS = ("report.html", "run.json", "geometry.png", "trim_lowfi.csv", "trim_piml-a.csv",
-              "corridor.png", "corridor.csv", "transition.png", "transition.csv")
+RUN_FORMAT = "vtol-aero demo run"
 
 
-def _prepare(out: Path) -> None:
-    """An empty folder, or a previous demo's (whose results are replaced, so no stale figure or
-    CSV survives a step that fails this time); anything else is refused."""
+def _manifest(folder: Path) -> dict:
+    """sha256 of every file under ``folder`` (relative POSIX paths), run.json excepted."""
+    import hashlib
+
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "run.json"}
+
+
+def is_previous_demo(folder: Path) -> bool:
+    """True only for a folder this command wrote and nobody changed since: its run.json has the
+    demo's format tag, and its manifest lists exactly the files there, with their hashes."""
+    try:
+        record = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+        return (isinstance(record, dict) and record.get("format") == RUN_FORMAT
+                and record.get("files") == _manifest(folder))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+
+
+def _check_target(out: Path) -> None:
+    """A new or empty folder, or an unchanged previous demo (replaced only at the end, whole);
+    anything else is refused before any work."""
     from .model import InputError
 
     if out.exists() and not out.is_dir():
         raise InputError(f"demo: {out} is a file. Fix: give a folder with -o.")
-    if out.is_dir() and any(out.iterdir()):
-        if not (out / "run.json").is_file():
-            raise InputError(f"demo: {out} is not empty and holds no previous demo (run.json). "
-                             "Fix: give a new or empty folder with -o.")
-        import shutil
-
-        for name in _ARTEFACTS:
-            (out / name).unlink(missing_ok=True)
-        for name in ("models", "comparison"):
-            shutil.rmtree(out / name, ignore_errors=True)
-    out.mkdir(parents=True, exist_ok=True)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.exists():
+        parent.mkdir(parents=True)
+    if out.is_dir() and any(out.iterdir()) and not is_previous_demo(out):
+        raise InputError(f"demo: {out} is not empty and is not an unchanged previous demo "
+                         "(run.json with its file list). Nothing was changed. Fix: give a new or "
+                         "empty folder with -o.")
 
 
 def _versions() -> dict:
@@ -126,12 +153,27 @@ def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: 
              argv=None) -> int:
     """Run every step into the folder ``out``; write ``report.html`` and ``run.json``.
     Returns 0 when every step ran (an infeasible trim is a result, not a failure), else 1."""
+    import shutil
+
+    from .files import replace_folder, staging_folder
+
+    final = Path(out)
+    _check_target(final)
+    out = staging_folder(final)  # every step writes here; the old results stay whole meanwhile
+    try:
+        return _run(final, out, quick, seed, workers, argv, replace_folder)
+    finally:
+        if out.exists():
+            shutil.rmtree(out, ignore_errors=True)
+
+
+def _run(final: Path, out: Path, quick, seed, workers, argv, replace_folder) -> int:
     from .cli import main as cli_main
 
-    out = Path(out)
-    _prepare(out)
     mode = "quick" if quick else "full"
     steps = _steps(out, mode, seed, workers)
+    for st in steps:
+        st.shown, st.staging = str(final), str(out)
     t_start = time.perf_counter()
     for k, st in enumerate(steps, 1):
         print(f"[{k}/{len(steps)}] {st.title}: {st.command}", file=sys.stderr, flush=True)
@@ -145,14 +187,16 @@ def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: 
             print(f"      failed: {st.error}", file=sys.stderr)
         st.seconds = time.perf_counter() - t0
     total = time.perf_counter() - t_start
-    record = {"command": "vtol-aero " + " ".join(shlex.quote(a) for a in (
+    record = {"format": RUN_FORMAT, "command": "vtol-aero " + " ".join(shlex.quote(a) for a in (
         argv if argv is not None else sys.argv[1:])), "mode": mode, "seed": seed,
         "budgets": BUDGETS[mode], "versions": _versions(), "total_s": round(total, 1),
         "steps": [{"title": s.title, "command": s.command, "exit_code": s.code,
                    "seconds": round(s.seconds, 1), "error": s.error} for s in steps]}
-    (out / "run.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
     (out / "report.html").write_text(_report(out, steps, record), encoding="utf-8")
-    print(f"wrote {out / 'report.html'} ({total:.0f} s)", file=sys.stderr)
+    record["files"] = _manifest(out)
+    (out / "run.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
+    replace_folder(out, final)
+    print(f"wrote {final / 'report.html'} ({total:.0f} s)", file=sys.stderr)
     crashed = [s for s in steps if s.error or (s.code not in (0, 1))]
     return 1 if crashed else 0
 
@@ -230,6 +274,25 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
                                "tilt-rotor RPM", "hover-rotor RPM", "tilt [deg]",
                                "elevator [deg]", "message"], rows)
 
+    def verify_():
+        rows = _read_csv(out / "verify.csv")
+        table = _table("verify", ["model", "speed [m/s]", "verdict", "lift residual",
+                                  "drag residual", "pitch residual", "power predicted [W]",
+                                  "power on the reference [W]", "power error"],
+                       [[html.escape(r["model"]), _fmt(r["speed_mps"]),
+                         html.escape(r["verdict"]), _fmt(r["lift_residual"], 3),
+                         _fmt(r["drag_residual"], 3), _fmt(r["pitch_residual"], 3),
+                         _fmt(r["power_pred_W"]), _fmt(r["power_oracle_W"]),
+                         _fmt(r["power_error"], 3)] for r in rows])
+        held = {}
+        for r in rows:
+            h = held.setdefault(r["model"], [0, 0])
+            h[0] += r["verdict"] == "holds"
+            h[1] += 1
+        summary = "; ".join(f"{html.escape(k)}: {a} of {n} hold" for k, (a, n) in held.items())
+        return (_img(out, out / "verify.png", "trims verified on the reference model")
+                + f"<p>{summary}.</p>" + table)
+
     def corridor_():
         rows = _read_csv(out / "corridor.csv")
         tilts = sorted({float(r["tilt_deg"]) for r in rows})
@@ -272,6 +335,13 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "re-evaluated outside the optimiser. PIML-A is held to its training data's box (tilt "
          "rotors at 4000 RPM or more, as in the paper's data); the low-fidelity model may stop "
          "them. A point without a trim says which limit blocks it."),
+        ("Do the trims hold on the reference model?", ("verify",), verify_,
+         "Each model's least-power trims at "
+         f"{b['verify_speeds']} m/s, re-evaluated on the reference model (the source of the "
+         "data) at the same state: the lift, drag and pitching-moment residuals as fractions of "
+         "the weight (pitch: of W c), and the power the model predicted against the reference "
+         "model's. A trim holds when every residual is within 0.02 and the power within 5 %; an "
+         "optimum that does not hold is a wrong answer, however good the RMSE above."),
         ("Transition corridor", ("corridor",), corridor_,
          f"PIML-A, speeds {b['speeds']} m/s by tilts {b['tilts']} deg: where trimmed level "
          "flight exists, with its power, and which limit closes each other cell."),

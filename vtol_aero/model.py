@@ -15,6 +15,7 @@ yaw nose-right positive), i.e. (-Mx, My, -Mz) of geometry axes.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import equinox as eqx
@@ -29,7 +30,7 @@ from .slipstream import slipstream_velocity
 from .vlm import VortexLattice, build_vortex_lattice, panel_forces, solve_circulation
 
 __all__ = ["OperatingPoint", "RotorState", "Loads", "LowFidelityModel", "COEFFICIENTS",
-           "InputError"]
+           "InputError", "PrecisionError", "require_float64", "validity_notes", "MAX_MACH"]
 
 COEFFICIENTS = ("CL", "CD", "CY", "Cl", "Cm", "Cn")
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
@@ -37,6 +38,72 @@ RPM_TO_RAD_S = 2.0 * np.pi / 60.0
 
 class InputError(ValueError):
     """An operating point that the model refuses: what was given, what is expected, the fix."""
+
+
+class PrecisionError(RuntimeError):
+    """JAX was switched to 32-bit floats after ``import vtol_aero`` turned 64-bit on."""
+
+
+def require_float64(where: str) -> None:
+    """Refuse to compute in float32: the BEMT root and the lattice solve need float64 (in float32
+    the BEMT converges to 3e-6 instead of 1e-12). ``import vtol_aero`` turns 64-bit on for the
+    whole process; this catches code that turned it off again."""
+    if not jax.config.jax_enable_x64:
+        raise PrecisionError(f"{where}: JAX is set to 32-bit floats (jax_enable_x64 is False); "
+                             "vtol-aero computes in float64 only. Fix: remove "
+                             "jax.config.update('jax_enable_x64', False), or call "
+                             "jax.config.update('jax_enable_x64', True) before using vtol-aero.")
+
+
+# flight Mach number above which the model is refused: the lattice is incompressible (the rotor
+# sections carry Prandtl-Glauert only), so transonic and faster flight is outside what it models
+MAX_MACH = 0.6
+TIP_MACH_NOTE = 0.85  # helical tip Mach above which rotor results are flagged (drag rise)
+ALPHA_NOTE_DEG = 25.0  # beyond this the low-fidelity lattice has no post-stall model
+
+
+def _numeric(name, v):
+    """A user value as a float array; strings, booleans and objects are refused."""
+    if isinstance(v, (str, bytes, bool)) or (
+            np.ndim(v) > 0 and np.asarray(v).dtype.kind not in "iuf"):
+        raise InputError(f"operating point: {name} = {v!r} is not a number. Fix: give an int or "
+                         "float (or an array of them), e.g. 6000.0, not '6000'.")
+    try:
+        return np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"operating point: {name} = {v!r} is not a number. Fix: give an int or "
+                         "float (or an array of them).") from None
+
+
+def validity_notes(model, op, loads) -> list[str]:
+    """Plain-language flags where a result is outside what the model represents well (one
+    operating point of ``model``): strips past cl_max, angles beyond the attached-flow range,
+    rotor tips near sonic speed."""
+    aircraft = model.aircraft
+    notes = []
+    if np.size(loads.strip_cl) and model.vlm is not None:
+        ratio = np.abs(np.asarray(loads.strip_cl)) / np.asarray(model.vlm.strip_cl_max)
+        n = int(np.sum(ratio > 1.0))
+        if n:
+            notes.append(f"stall: {n} of {ratio.size} lattice strips past their section cl_max "
+                         f"(largest cl / cl_max {float(ratio.max()):.2f}); the low-fidelity "
+                         "lattice has no stall, so lift is overestimated here")
+    alpha = abs(float(np.degrees(op.alpha)))
+    if alpha > ALPHA_NOTE_DEG:
+        notes.append(f"alpha {alpha:.1f} deg is beyond the {ALPHA_NOTE_DEG:g} deg attached-flow "
+                     "range of the lattice; forces are not physical there")
+    thrust = np.asarray(loads.rotors.thrust)
+    a = aircraft.air.speed_of_sound
+    for i, (r, w) in enumerate(zip(aircraft.rotors, np.asarray(op.omega))):
+        if w > 1.0 and thrust[i] < 0.0:
+            j = float(op.speed) / (w / (2 * np.pi) * r.diameter)
+            notes.append(f"rotor {r.name}: windmilling (thrust {thrust[i]:.1f} N at advance "
+                         f"ratio {j:.2f}); the BEMT's windmilling branch is approximate")
+        tip = math.hypot(float(w) * r.radius, float(op.speed)) / a
+        if tip > TIP_MACH_NOTE:
+            notes.append(f"rotor {r.name}: helical tip Mach {tip:.2f} > {TIP_MACH_NOTE:g} "
+                         "(compressibility drag rise not modelled)")
+    return notes
 
 
 class OperatingPoint(NamedTuple):
@@ -110,6 +177,7 @@ class LowFidelityModel(eqx.Module):
     air: tuple = eqx.field(static=True)
 
     def __init__(self, aircraft: Aircraft | str = "default", n_stations: int = 16):
+        require_float64("LowFidelityModel")
         if not isinstance(aircraft, Aircraft):
             aircraft = load_aircraft(aircraft)
         self.aircraft = aircraft
@@ -277,18 +345,22 @@ class LowFidelityModel(eqx.Module):
         rpm = dict(rpm or {})
         tilt_deg = dict(tilt_deg or {})
         deflect_deg = dict(deflect_deg or {})
-        scalars = {"speed": speed, "alpha_deg": alpha_deg, "beta_deg": beta_deg}
-        values = list(scalars.values()) + list(rpm.values()) + list(tilt_deg.values()) + list(
-            deflect_deg.values())
-        try:
-            shape = np.broadcast_shapes(*(np.shape(v) for v in values))
-        except ValueError:
-            raise InputError("operating point: the inputs' shapes do not broadcast together "
-                             f"({[np.shape(v) for v in values]}). Fix: give scalars or arrays "
-                             "of one batch shape.") from None
+        require_float64("operating point")
+        named = {"speed": speed, "alpha_deg": alpha_deg, "beta_deg": beta_deg,
+                 **{f"rpm[{k}]": v for k, v in rpm.items()},
+                 **{f"tilt_deg[{k}]": v for k, v in tilt_deg.items()},
+                 **{f"deflect_deg[{k}]": v for k, v in deflect_deg.items()}}
+        values = {k: _numeric(k, v) for k, v in named.items()}
+        # scalars, or arrays of one batch shape: (2,) and (3, 1) would broadcast to (3, 2) rows
+        # nobody asked for, so arrays must agree exactly
+        shapes = {k: v.shape for k, v in values.items() if v.ndim}
+        if len(set(shapes.values())) > 1:
+            raise InputError(f"operating point: the inputs' shapes differ ({shapes}). Fix: give "
+                             "scalars, or arrays of one batch shape.")
+        shape = next(iter(shapes.values()), ())
 
         def arr(name, v):
-            a = np.broadcast_to(np.asarray(v, dtype=float), shape)
+            a = np.broadcast_to(_numeric(name, v), shape)
             if not np.all(np.isfinite(a)):
                 raise InputError(f"operating point: {name} = {v!r} is not finite. Fix: give a "
                                  "finite number.")
@@ -298,6 +370,12 @@ class LowFidelityModel(eqx.Module):
         if np.any(speed_a < 0):
             raise InputError(f"operating point: speed = {speed!r} m/s is negative. Fix: give the "
                              "airspeed magnitude (>= 0) and set the direction with alpha/beta.")
+        v_max = MAX_MACH * ac.air.speed_of_sound
+        if np.any(speed_a > v_max):
+            raise InputError(f"operating point: speed = {float(np.max(speed_a)):g} m/s is Mach "
+                             f"{float(np.max(speed_a)) / ac.air.speed_of_sound:.2f}; the model "
+                             f"is incompressible and valid up to Mach {MAX_MACH:g} ({v_max:.0f} "
+                             "m/s). Fix: give a lower speed.")
         alpha_a = arr("alpha_deg", alpha_deg)
         beta_a = arr("beta_deg", beta_deg)
         for nm, a in (("alpha_deg", alpha_a), ("beta_deg", beta_a)):

@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 
+from .files import save_figure  # noqa: E402
 from .model import Loads, LowFidelityModel, OperatingPoint  # noqa: E402
 from .slipstream import contraction_ratio  # noqa: E402
 
@@ -87,7 +88,7 @@ def plot_aircraft(model: LowFidelityModel, op: OperatingPoint, loads: Loads, pat
         fontsize=10)
     fig.suptitle(model.aircraft.name)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -107,7 +108,7 @@ def plot_rmse_bars(names, outputs, table, path, std=None):
     ax.legend()
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -131,7 +132,7 @@ def plot_scatter(names, outputs, preds, truth, path):
         axes[k // cols][k % cols].axis("off")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -150,7 +151,7 @@ def plot_histories(histories: dict, path):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -167,5 +168,5 @@ def plot_corrections(x_speed, labels, values, path, title, ylabel):
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)

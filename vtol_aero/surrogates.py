@@ -177,6 +177,20 @@ class _Physics(Surrogate):
     def physics(self):
         return self.model
 
+    def lowfi_outputs(self, x):
+        """The bare low-fidelity model's outputs (its own physics, no learning)."""
+        loads = self.model(paper_operating_point(self.model, x))
+        return _outputs(loads, loads.power, self.output_names)
+
+    def _gated(self, x, y):
+        """Outputs whose learned correction did not beat the physics on held-out training rows
+        (``gate`` 0) come from the bare low-fidelity model instead."""
+        gate = getattr(self, "gate", ())
+        if not gate or all(g == 1.0 for g in gate):
+            return y
+        g = jnp.asarray(gate, dtype=float)
+        return g * y + (1.0 - g) * self.lowfi_outputs(x)
+
     def _groups(self):
         i_s, i_p, hover, i_e = _indices(self.model)
         n_r = self.model.n_rotors
@@ -190,6 +204,7 @@ class _Physics(Surrogate):
 class PimlA(_Physics):
     transfer: eqx.nn.MLP
     correction: eqx.nn.MLP
+    gate: tuple = eqx.field(static=True, default=())  # per output: 1 learned, 0 physics
 
     def transfer_values(self, x):
         """The transfer parameters (9,) in physical units [m/s, rad, rad, m/s x 6]."""
@@ -219,10 +234,17 @@ class PimlA(_Physics):
         loads = m.airframe(op2, RotorState(thrust, torque, va * spinning, vt * spinning))
         return _outputs(loads, loads.power, self.output_names)
 
-    def __call__(self, x):
+    def correction_term(self, x, y_phys):
+        """The output correction in normalised units (0: the physics is left alone)."""
+        return self.correction(jnp.concatenate([self.x_norm(x), self.y_norm(y_phys)]))
+
+    def learned(self, x):
+        """Outputs before the physics gate: physics on the transfer values, corrected."""
         y = self.physics_outputs(x)
-        z = self.y_norm(y)
-        return self.y_norm.inverse(z + self.correction(jnp.concatenate([self.x_norm(x), z])))
+        return self.y_norm.inverse(self.y_norm(y) + self.correction_term(x, y))
+
+    def __call__(self, x):
+        return self._gated(x, self.learned(x))
 
     def trainable(self):
         f = jax.tree.map(lambda _: False, self)
@@ -233,6 +255,7 @@ class PimlA(_Physics):
 
 class PimlB(_Physics):
     net: eqx.nn.MLP
+    gate: tuple = eqx.field(static=True, default=())  # per output: 1 learned, 0 physics
 
     def rotor_state(self, x):
         """The propeller solver's RotorState with the network's induced-velocity correction."""
@@ -255,10 +278,13 @@ class PimlB(_Physics):
         loads = m.airframe(op, self.corrected(x, rs))
         return _outputs(loads, loads.power, self.output_names)
 
-    def __call__(self, x):
+    def learned(self, x):
         m = self.model
         rs, _ = m.propeller(paper_operating_point(m, x))
         return self.from_rotors(x, rs)
+
+    def __call__(self, x):
+        return self._gated(x, self.learned(x))
 
     def trainable(self):
         f = jax.tree.map(lambda _: False, self)

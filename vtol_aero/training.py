@@ -14,9 +14,13 @@ nothing executes on load.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import io
 import json
+import shutil
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,7 +32,8 @@ import optax
 
 from .aircraft import load_aircraft
 from .data import Dataset, ModelFileError
-from .model import LowFidelityModel
+from .files import check_outputs, replace_folder, staging_folder
+from .model import LowFidelityModel, require_float64
 from .paper import PAPER_INPUTS, paper_operating_point
 from .surrogates import (
     KINDS,
@@ -42,9 +47,10 @@ from .surrogates import (
 )
 
 __all__ = ["TrainConfig", "History", "train", "save_model", "load_model", "ModelFileError",
-           "Ensemble", "rmse", "kfold", "MODEL_FORMAT"]
+           "Ensemble", "rmse", "kfold", "MODEL_FORMAT", "load_meta", "is_ensemble",
+           "load_any"]
 
-MODEL_FORMAT = 1
+MODEL_FORMAT = 2  # 2: model.json carries a sha256 of its own content
 
 
 @dataclass
@@ -59,6 +65,15 @@ class TrainConfig:
     pretrain_points: int = 500
     seed: int = 0
     time_budget_s: float | None = None
+    # regularisation (recorded in model.json with the rest of this config)
+    weight_decay: float = 1e-4  # decoupled (AdamW) decay of every network weight
+    # PIML-A: penalty on the mean square of the output correction and of the transfer values'
+    # departure from their pretrained (physics) values, both in normalised units, so that the
+    # networks leave the physics alone where the data do not ask for a change
+    correction_penalty: float = 1e-2
+    # PIML-A / PIML-B: outputs whose learned model does worse than the bare physics on the
+    # held-out training rows come from the physics (never worse than its own physics)
+    physics_gate: bool = True
 
 
 @dataclass
@@ -71,25 +86,69 @@ class History:
     stopped: str = ""
     time_s: float = 0.0
     pretrain_loss: float | None = None
+    train_loss_at_best: float | None = None  # fit loss (no penalty) at the selected step
+    config: dict = field(default_factory=dict)  # the TrainConfig that produced it
+    gate: list = field(default_factory=list)  # per output: 1 learned, 0 physics
+    gate_evidence: dict = field(default_factory=dict)  # held-out MSE, learned and physics
+    cv: dict = field(default_factory=dict)  # cross-validated selection, when asked for
 
     def to_json(self) -> dict:
         return asdict(self)
 
 
-def _loss_fn(sur: Surrogate, x, y, aux):
+def _loss_terms(sur: Surrogate, x, y, aux):
+    """(fit loss, regularisation penalty): mean squared error of the normalised outputs and,
+    for PIML-A, the mean square of the output correction and of the transfer values' departure
+    from their pretrained values ``aux`` (normalised units)."""
     if isinstance(sur, PimlB):
         pred = jax.vmap(sur.from_rotors)(x, aux)
-    else:
-        pred = jax.vmap(sur)(x)
-    return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2)
+        return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2), 0.0
+    if isinstance(sur, PimlA):
+        y_phys = jax.vmap(sur.physics_outputs)(x)
+        c = jax.vmap(sur.correction_term)(x, y_phys)
+        fit = jnp.mean((sur.y_norm(y_phys) + c - sur.y_norm(y)) ** 2)
+        pen = jnp.mean(c**2)
+        if aux is not None:
+            t = jax.vmap(lambda xi: sur.transfer(sur.x_norm(xi)))(x)
+            pen = pen + jnp.mean((t - aux) ** 2)
+        return fit, pen
+    pred = jax.vmap(sur)(x)
+    return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2), 0.0
+
+
+def _loss_fn(sur: Surrogate, x, y, aux):
+    return _loss_terms(sur, x, y, aux)[0]
 
 
 def _aux(sur: Surrogate, x):
-    """What the loss needs that does not depend on the parameters (PIML-B: the solver)."""
+    """What the loss needs that does not depend on the parameters (PIML-B: the solver; PIML-A:
+    the pretrained transfer network's outputs, the anchor of its penalty)."""
     if isinstance(sur, PimlB):
         m = sur.model
         return jax.jit(jax.vmap(lambda xi: m.propeller(paper_operating_point(m, xi))[0]))(x)
+    if isinstance(sur, PimlA):
+        net, xn = sur.transfer, sur.x_norm
+        return jax.jit(jax.vmap(lambda xi: net(xn(xi))))(x)
     return None
+
+
+def _physics_gate(sur: Surrogate, xs, ys, aux_s):
+    """Per output: 1 where the learned model beats the bare physics on the held-out rows
+    ``xs``, ``ys`` (training rows never fitted), else 0; with the evidence."""
+    if not isinstance(sur, (PimlA, PimlB)) or len(xs) == 0:
+        return (), {}
+    if isinstance(sur, PimlB):
+        learned = jax.vmap(sur.from_rotors)(xs, aux_s)
+    else:
+        learned = jax.jit(jax.vmap(lambda xi: sur.learned(xi)))(xs)
+    phys = jax.jit(jax.vmap(lambda xi: sur.lowfi_outputs(xi)))(xs)
+    zt = sur.y_norm(ys)
+    e_l = np.asarray(jnp.mean((sur.y_norm(learned) - zt) ** 2, axis=0))
+    e_p = np.asarray(jnp.mean((sur.y_norm(phys) - zt) ** 2, axis=0))
+    gate = tuple(1.0 if a <= b else 0.0 for a, b in zip(e_l, e_p))
+    evidence = {o: {"learned_mse": float(a), "physics_mse": float(b)}
+                for o, a, b in zip(sur.output_names, e_l, e_p)}
+    return gate, evidence
 
 
 def _pretrain(sur: PimlA, x_box_lo, x_box_hi, tc: TrainConfig, progress: bool):
@@ -129,6 +188,7 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     """Train one surrogate on rows x (m, 8), y (m, k) (outputs in ``config.outputs`` order)."""
     from tqdm.auto import tqdm
 
+    require_float64("train")
     cfg = SurrogateConfig(kind=config) if isinstance(config, str) else config
     cfg = cfg.resolved()
     tc = tc or TrainConfig()
@@ -144,7 +204,7 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     i_stop, i_fit = perm[:n_stop], perm[n_stop:]
     key = jax.random.PRNGKey(tc.seed)
     sur = build(cfg, x[i_fit], y[i_fit], model=model, key=key)
-    hist = History()
+    hist = History(config=asdict(tc))
     t0 = time.perf_counter()
     if cfg.kind == "lowfi":
         hist.stopped = "no parameters"
@@ -158,14 +218,16 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     params, static = eqx.partition(sur, sur.trainable())
     sched = optax.cosine_decay_schedule(tc.learning_rate, tc.steps,
                                         tc.final_learning_rate / tc.learning_rate)
-    opt = optax.adam(sched)
+    opt = optax.adamw(sched, weight_decay=tc.weight_decay)
     state = opt.init(params)
+    lam = tc.correction_penalty
 
     @eqx.filter_jit
     def step(params, state):
         def loss(p):
-            return _loss_fn(eqx.combine(p, static), xf, yf, aux_f)
-        val, g = eqx.filter_value_and_grad(loss)(params)
+            fit, pen = _loss_terms(eqx.combine(p, static), xf, yf, aux_f)
+            return fit + lam * pen, fit
+        (_, val), g = eqx.filter_value_and_grad(loss, has_aux=True)(params)
         upd, state = opt.update(g, state, params)
         return eqx.apply_updates(params, upd), state, val
 
@@ -185,6 +247,7 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
             hist.stop_loss.append(sl)
             if sl < hist.best_stop_loss:
                 hist.best_stop_loss, hist.best_step, best = sl, it, params
+                hist.train_loss_at_best = float(val)
                 since = 0
             else:
                 since += tc.eval_every
@@ -197,8 +260,14 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
                 break
     bar.close()
     hist.stopped = hist.stopped or f"all {tc.steps} steps (best {hist.best_step})"
+    sur = eqx.combine(best, static)
+    if tc.physics_gate and n_stop:
+        gate, hist.gate_evidence = _physics_gate(sur, xs, ys, aux_s)
+        if gate:
+            sur = dataclasses.replace(sur, gate=gate)
+            hist.gate = list(gate)
     hist.time_s = time.perf_counter() - t0
-    return eqx.combine(best, static), hist
+    return sur, hist
 
 
 def rmse(sur: Surrogate, x, y) -> np.ndarray:
@@ -219,6 +288,10 @@ class Ensemble:
     def predict(self, x):
         p = np.stack([np.asarray(f(jnp.asarray(x, dtype=float))) for f in self._f])
         return p.mean(axis=0), p.std(axis=0, ddof=1) if len(self.members) > 1 else 0 * p[0]
+
+    def spread(self, x) -> np.ndarray:
+        """Standard deviation of the members' outputs at rows x (m, 8)."""
+        return self.predict(x)[1]
 
     def coverage(self, x, y, k: float = 2.0) -> np.ndarray:
         """Fraction of rows per output whose true value lies within mean +- k spread."""
@@ -259,68 +332,145 @@ def _leaves(sur: Surrogate):
     return flat
 
 
-def save_model(sur: Surrogate, folder: str | Path, history: History | None = None,
-               extra: dict | None = None, aircraft=None) -> Path:
-    """Save to ``folder`` (weights.npz + model.json [+ history.csv]); returns the folder.
+def _meta_digest(meta: dict) -> str:
+    """sha256 of model.json's content without its own hash (canonical JSON)."""
+    body = {k: v for k, v in meta.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True)
+                          .encode("utf-8")).hexdigest()
 
-    ``aircraft`` (default: the physics model's) is recorded by hash so the model cannot be loaded
-    against another aircraft; a pure ANN records it too when given."""
+
+def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None:
+    """Write one model's files into ``folder`` (a new, empty staging folder)."""
     from . import __version__
 
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    flat = _leaves(sur)
-    np.savez(folder / "weights.npz", **flat)
-    digest = hashlib.sha256((folder / "weights.npz").read_bytes()).hexdigest()
+    buf = io.BytesIO()
+    np.savez(buf, **_leaves(sur))
+    weights = buf.getvalue()
     ac = aircraft or (sur.physics().aircraft if sur.physics() is not None else None)
     meta = {
         "format": "vtol-aero surrogate", "format_version": MODEL_FORMAT,
         "vtol_aero_version": __version__, "config": sur.config.to_json(),
         "inputs": list(PAPER_INPUTS), "outputs": list(sur.output_names),
         "aircraft": {"source": ac.source, "sha256": ac.sha256} if ac else None,
-        "weights_sha256": digest, "history": history.to_json() if history else None,
+        "weights_sha256": hashlib.sha256(weights).hexdigest(),
+        "physics_gate": list(getattr(sur, "gate", ())),
+        "history": history.to_json() if history else None,
         **(extra or {}),
     }
-    (folder / "model.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
+    meta["sha256"] = _meta_digest(meta)
+    (folder / "weights.npz").write_bytes(weights)
+    (folder / "model.json").write_text(json.dumps(meta, indent=1),
+                                       encoding="utf-8")
     if history and history.step:
         rows = ["step,train_loss,early_stop_loss"] + [
             f"{s},{a:.6g},{b:.6g}" for s, a, b in zip(history.step, history.train_loss,
                                                      history.stop_loss)]
         (folder / "history.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+
+
+def save_model(sur, folder: str | Path, history=None, extra: dict | None = None, aircraft=None,
+               overwrite: bool = False) -> Path:
+    """Save to ``folder`` (weights.npz + model.json [+ history.csv]); returns the folder.
+
+    ``sur`` is one surrogate, or a list of them (an ensemble: one ``member-K`` folder each, with
+    ``history`` and ``extra`` lists to match, and an ``ensemble.json`` naming them). Everything
+    is written to a staging folder beside ``folder`` and renamed into place at the end, so an
+    interrupted save leaves the previous model whole. An existing ``folder`` is refused unless
+    ``overwrite=True``; one folder always holds one model.
+
+    ``model.json`` records a sha256 of its own content and of the weights: the loader refuses a
+    folder in which either was changed. ``aircraft`` (default: the physics model's) is recorded
+    by hash so the model cannot be loaded against another aircraft; a pure ANN records it too when
+    given."""
+    folder = Path(folder)
+    check_outputs([folder], force=overwrite, flag="--force (API: overwrite=True)", folders=True)
+    members = list(sur) if isinstance(sur, (list, tuple)) else None
+    staging = staging_folder(folder)
+    try:
+        if members is None:
+            _write_model(sur, staging, history, extra, aircraft)
+        else:
+            hist = list(history) if history is not None else [None] * len(members)
+            extras = list(extra) if extra is not None else [None] * len(members)
+            names = [f"member-{k}" for k in range(len(members))]
+            for name, m, h, e in zip(names, members, hist, extras):
+                (staging / name).mkdir()
+                _write_model(m, staging / name, h, e, aircraft)
+            ens = {"format": "vtol-aero ensemble", "format_version": MODEL_FORMAT,
+                   "members": {n: json.loads((staging / n / "model.json").read_text(
+                       encoding="utf-8"))["sha256"] for n in names}}
+            (staging / "ensemble.json").write_text(json.dumps(ens, indent=1), encoding="utf-8")
+        replace_folder(staging, folder)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
     return folder
+
+
+def is_ensemble(folder) -> bool:
+    """True for a folder written by :func:`save_model` with a list of members."""
+    return (Path(folder) / "ensemble.json").is_file()
+
+
+def load_meta(folder: str | Path) -> tuple[dict, bytes]:
+    """``model.json`` and the weights' bytes of a saved model, after every integrity check."""
+    folder = Path(folder)
+    meta_p, w_p = folder / "model.json", folder / "weights.npz"
+    if is_ensemble(folder) and meta_p.exists():
+        raise ModelFileError(f"{folder}: holds both an ensemble (ensemble.json) and a single "
+                             "model (model.json). Fix: retrain into a new folder.")
+    if not meta_p.is_file() or not w_p.is_file():
+        raise ModelFileError(f"{folder}: not a saved model (needs model.json and weights.npz). "
+                             "Fix: give a folder written by 'vtol-aero train'.")
+    try:
+        meta = json.loads(meta_p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise ModelFileError(f"{meta_p}: not valid JSON ({exc}). Fix: retrain or restore the "
+                             "file.") from None
+    if not isinstance(meta, dict):
+        raise ModelFileError(f"{meta_p}: not a model description (a JSON object). Fix: retrain.")
+    if meta.get("format") != "vtol-aero surrogate" or meta.get("format_version") != MODEL_FORMAT:
+        raise ModelFileError(f"{meta_p}: format {meta.get('format')!r} version "
+                             f"{meta.get('format_version')!r}; expected 'vtol-aero surrogate' "
+                             f"version {MODEL_FORMAT}. Fix: retrain with this vtol-aero.")
+    try:
+        ok = meta.get("sha256") == _meta_digest(meta)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ModelFileError(f"{meta_p}: its content does not match the sha256 it records (the "
+                             "file was edited or damaged; it holds the trusted box, outputs and "
+                             "architecture). Fix: retrain, or restore the folder from a copy.")
+    raw = w_p.read_bytes()
+    if hashlib.sha256(raw).hexdigest() != meta.get("weights_sha256"):
+        raise ModelFileError(f"{w_p}: the weights do not match the hash in model.json (corrupted "
+                             "or replaced). Fix: retrain, or restore both files together.")
+    return meta, raw
 
 
 def load_model(folder: str | Path, aircraft=None) -> Surrogate:
     """Load a saved surrogate. ``aircraft`` defaults to the one it was trained on (its file must
     still hash the same); nothing in the folder is executed."""
     folder = Path(folder)
+    meta, raw = load_meta(folder)
     meta_p, w_p = folder / "model.json", folder / "weights.npz"
-    if not meta_p.is_file() or not w_p.is_file():
-        raise ModelFileError(f"{folder}: not a saved model (needs model.json and weights.npz). "
-                             "Fix: give a folder written by 'vtol-aero train'.")
     try:
-        meta = json.loads(meta_p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{meta_p}: not valid JSON ({exc}). Fix: retrain or restore the "
-                             "file.") from None
-    if meta.get("format") != "vtol-aero surrogate" or meta.get("format_version") != MODEL_FORMAT:
-        raise ModelFileError(f"{meta_p}: format {meta.get('format')!r} version "
-                             f"{meta.get('format_version')!r}; expected 'vtol-aero surrogate' "
-                             f"version {MODEL_FORMAT}. Fix: retrain with this vtol-aero.")
-    digest = hashlib.sha256(w_p.read_bytes()).hexdigest()
-    if digest != meta.get("weights_sha256"):
-        raise ModelFileError(f"{w_p}: the weights do not match the hash in model.json (corrupted "
-                             "or replaced). Fix: retrain, or restore both files together.")
-    c = meta["config"]
-    if c.get("kind") not in KINDS:
-        raise ModelFileError(f"{meta_p}: unknown model kind {c.get('kind')!r}.")
-    cfg = SurrogateConfig(kind=c["kind"], outputs=tuple(c["outputs"]), width=c["width"],
-                          depth=c["depth"], activation=c["activation"],
-                          correction_width=c["correction_width"],
-                          correction_depth=c["correction_depth"])
-    rec = meta.get("aircraft")
-    if aircraft is None:
-        aircraft = rec["source"] if rec else "default"
+        c = meta["config"]
+        if c.get("kind") not in KINDS:
+            raise ModelFileError(f"{meta_p}: unknown model kind {c.get('kind')!r}.")
+        cfg = SurrogateConfig(kind=c["kind"], outputs=tuple(c["outputs"]), width=c["width"],
+                              depth=c["depth"], activation=c["activation"],
+                              correction_width=c["correction_width"],
+                              correction_depth=c["correction_depth"])
+        if list(cfg.outputs) != list(meta["outputs"]):
+            raise ModelFileError(f"{meta_p}: outputs {meta['outputs']} disagree with the "
+                                 f"architecture's {list(cfg.outputs)}. Fix: retrain.")
+        rec = meta.get("aircraft")
+        if aircraft is None:
+            aircraft = rec["source"] if rec else "default"
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ModelFileError(f"{meta_p}: missing or malformed entry ({exc!r}). Fix: retrain with "
+                             "'vtol-aero train'.") from None
     ac = load_aircraft(aircraft) if not hasattr(aircraft, "sha256") else aircraft
     if rec and ac.sha256 != rec["sha256"]:
         raise ModelFileError(f"{folder}: trained on aircraft {rec['source']} (sha256 "
@@ -328,10 +478,11 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
                              f"{ac.sha256[:12]}.... Fix: load it with the aircraft file it was "
                              "trained on, or retrain.")
     try:
-        with np.load(w_p, allow_pickle=False) as z:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             flat = {k: z[k] for k in z.files}
-    except (ValueError, OSError) as exc:
-        raise ModelFileError(f"{w_p}: unreadable ({exc}). Fix: retrain.") from None
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise ModelFileError(f"{w_p}: unreadable ({type(exc).__name__}: {exc}). Fix: "
+                             "retrain.") from None
     n_out = len(cfg.outputs)
     dummy_x = np.zeros((2, 8))
     dummy_y = np.zeros((2, n_out))
@@ -356,4 +507,44 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
     treedef = jax.tree_util.tree_structure(params)
     params = jax.tree_util.tree_unflatten(treedef, new)
     _, static = eqx.partition(skel, skel.trainable())
-    return eqx.combine(params, static)
+    sur = eqx.combine(params, static)
+    gate = meta.get("physics_gate") or []
+    if gate:
+        if not hasattr(sur, "gate") or len(gate) != n_out or any(g not in (0, 1) for g in gate):
+            raise ModelFileError(f"{meta_p}: physics_gate {gate} does not fit a {cfg.kind} with "
+                                 f"{n_out} outputs. Fix: retrain.")
+        sur = dataclasses.replace(sur, gate=tuple(float(g) for g in gate))
+    return sur
+
+
+def load_any(folder: str | Path, aircraft=None):
+    """A folder written by :func:`save_model`: one surrogate, or an :class:`Ensemble` of the
+    members its ``ensemble.json`` names (each checked against the hash recorded there)."""
+    folder = Path(folder)
+    if not is_ensemble(folder):
+        if any(folder.glob("member-*")) and not (folder / "model.json").exists():
+            raise ModelFileError(f"{folder}: member-* folders without ensemble.json (not written "
+                                 "by this vtol-aero, or damaged). Fix: retrain with "
+                                 "'vtol-aero train --ensemble N'.")
+        return load_model(folder, aircraft)
+    p = folder / "ensemble.json"
+    if (folder / "model.json").exists() or (folder / "weights.npz").exists():
+        raise ModelFileError(f"{folder}: holds both an ensemble (ensemble.json) and a single "
+                             "model (model.json / weights.npz). Fix: retrain into a new folder.")
+    try:
+        ens = json.loads(p.read_text(encoding="utf-8"))
+        members = dict(ens["members"])
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{p}: unreadable ({exc!r}). Fix: retrain.") from None
+    found = {m.name for m in folder.glob("member-*")}
+    if found != set(members) or not members:
+        raise ModelFileError(f"{p}: names members {sorted(members)}, the folder holds "
+                             f"{sorted(found)}. Fix: retrain into a new folder.")
+    out = []
+    for name in sorted(members, key=lambda n: int(n.split("-")[1])):
+        meta, _ = load_meta(folder / name)
+        if meta["sha256"] != members[name]:
+            raise ModelFileError(f"{folder / name}: not the member {p} recorded (hash "
+                                 "differs). Fix: retrain, or restore the folder from a copy.")
+        out.append(load_model(folder / name, aircraft))
+    return Ensemble(out)

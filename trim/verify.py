@@ -1,0 +1,245 @@
+"""Do a surrogate's optima hold on the data's source? Trim points and schedule nodes re-evaluated
+on an oracle (``vtol_aero.oracle``: the reference model, or the user's own solver).
+
+A trim point of the surrogate balances the surrogate's forces. At the same state (the same eight
+inputs) the oracle's forces leave residuals: lift - W cos(gamma) and drag + W sin(gamma) as
+fractions of the weight, and the pitching moment about the cg as a fraction of W c, the same
+equations the trim solved (:func:`trim.problems.trim_residuals`). A trim *holds* when every
+residual is within ``tol`` and the surrogate's shaft power is within ``power_tol`` of the
+oracle's at that state. A point where the surrogate found no trim is reported as such (the
+oracle cannot say whether a trim exists elsewhere; only where the surrogate claims one can it be
+checked). Schedule nodes are accelerating flight, so there the residual is the oracle's force
+minus the surrogate's, as a fraction of the weight: what the schedule's dynamics got wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vtol_aero.files import save_figure, write_text
+
+from .model import TrimModel
+from .problems import TrimResult, mass_properties, trim_residuals
+
+__all__ = ["PointCheck", "Verification", "verify_trims", "verify_schedule", "plot_verification"]
+
+_RES_KEYS = ("lift", "drag", "pitch")
+
+
+@dataclass
+class PointCheck:
+    model: str
+    kind: str  # "trim" or "node"
+    speed: float
+    status: str  # the surrogate's status at this point ("trimmed", "infeasible", "optimal", ...)
+    verdict: str  # "holds", "fails", "no trim (surrogate)", "oracle failed"
+    inputs: np.ndarray  # (8,)
+    residuals: dict  # lift / drag / pitch on the oracle, fractions of W (and W c)
+    power_pred_W: float
+    power_oracle_W: float
+    message: str = ""
+    spread: dict = field(default_factory=dict)  # ensemble spread at the point, when known
+
+    @property
+    def worst(self) -> float:
+        v = [abs(x) for x in self.residuals.values() if math.isfinite(x)]
+        return max(v) if v else math.nan
+
+    @property
+    def power_error(self) -> float:
+        if not (math.isfinite(self.power_oracle_W) and abs(self.power_oracle_W) > 1e-9):
+            return math.nan
+        return (self.power_pred_W - self.power_oracle_W) / abs(self.power_oracle_W)
+
+    def to_dict(self) -> dict:
+        num = lambda v: float(v) if math.isfinite(v) else None  # noqa: E731
+        return {"model": self.model, "kind": self.kind, "speed": self.speed,
+                "status": self.status, "verdict": self.verdict,
+                "inputs": [float(v) for v in self.inputs],
+                "residuals": {k: num(v) for k, v in self.residuals.items()},
+                "worst_residual": num(self.worst), "power_pred_W": num(self.power_pred_W),
+                "power_oracle_W": num(self.power_oracle_W), "power_error": num(self.power_error),
+                "spread": {k: num(v) for k, v in self.spread.items()}, "message": self.message}
+
+
+@dataclass
+class Verification:
+    points: list[PointCheck]
+    oracle: str
+    tol: float
+    power_tol: float
+    oracle_message: str = ""
+    oracle_time_s: float = 0.0
+
+    @property
+    def holds(self) -> bool:
+        """Every point the surrogate claims is a trim (or node) holds on the oracle."""
+        claimed = [p for p in self.points if p.verdict != "no trim (surrogate)"]
+        return bool(claimed) and all(p.verdict == "holds" for p in claimed)
+
+    def summary(self) -> dict:
+        out = {}
+        for p in self.points:
+            s = out.setdefault(p.model, {"points": 0, "holds": 0, "fails": 0, "no_trim": 0,
+                                         "oracle_failed": 0, "worst_residual": 0.0,
+                                         "worst_power_error": 0.0})
+            s["points"] += 1
+            key = {"holds": "holds", "fails": "fails", "no trim (surrogate)": "no_trim"}.get(
+                p.verdict, "oracle_failed")
+            s[key] += 1
+            if math.isfinite(p.worst):
+                s["worst_residual"] = max(s["worst_residual"], p.worst)
+            if math.isfinite(p.power_error):
+                s["worst_power_error"] = max(s["worst_power_error"], abs(p.power_error))
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps({"oracle": self.oracle, "oracle_message": self.oracle_message,
+                           "tolerance": {"force_moment": self.tol, "power": self.power_tol},
+                           "holds": self.holds, "summary": self.summary(),
+                           "points": [p.to_dict() for p in self.points]}, indent=2)
+
+    def to_csv(self, path) -> None:
+        head = ["model", "kind", "speed_mps", "status", "verdict", "lift_residual",
+                "drag_residual", "pitch_residual", "worst_residual", "power_pred_W",
+                "power_oracle_W", "power_error", "alpha_deg", "rpm_star", "rpm_port",
+                "tilt_star_deg", "tilt_port_deg", "elevator_deg", "rpm_hover", "message"]
+        rows = [",".join(head)]
+        for p in self.points:
+            r = p.residuals
+            vals = [r.get(k, math.nan) for k in _RES_KEYS] + [p.worst, p.power_pred_W,
+                                                               p.power_oracle_W, p.power_error]
+            rows.append(",".join([p.model, p.kind, f"{p.speed:g}", p.status, p.verdict]
+                                 + [f"{v:.6g}" for v in vals]
+                                 + [f"{v:.6g}" for v in p.inputs[1:]]
+                                 + ['"' + p.message.replace('"', "'") + '"']))
+        write_text(path, "\n".join(rows) + "\n")
+
+    def table(self) -> str:
+        n = max([5] + [len(p.model) for p in self.points])
+        lines = [f"{'model':{n}s} {'V m/s':>6s} {'verdict':>20s} {'lift':>8s} {'drag':>8s} "
+                 f"{'pitch':>8s} {'P pred W':>9s} {'P oracle':>9s} {'P err':>7s}"]
+        for p in self.points:
+            r = p.residuals
+            f = lambda v: f"{v:+8.3f}" if math.isfinite(v) else f"{'-':>8s}"  # noqa: E731
+            pe = f"{100 * p.power_error:+6.1f}%" if math.isfinite(p.power_error) else "      -"
+            po = f"{p.power_oracle_W:9.0f}" if math.isfinite(p.power_oracle_W) else f"{'-':>9s}"
+            pp = f"{p.power_pred_W:9.0f}" if math.isfinite(p.power_pred_W) else f"{'-':>9s}"
+            lines.append(f"{p.model:{n}s} {p.speed:6.1f} {p.verdict:>20s} "
+                         f"{f(r.get('lift', math.nan))} {f(r.get('drag', math.nan))} "
+                         f"{f(r.get('pitch', math.nan))} {pp} {po} {pe}")
+        return "\n".join(lines)
+
+
+def _verdict(res: dict, p_pred, p_true, tol, power_tol) -> str:
+    worst = max(abs(v) for v in res.values())
+    perr = abs(p_pred - p_true) / max(abs(p_true), 1e-9)
+    return "holds" if worst <= tol and perr <= power_tol else "fails"
+
+
+def _short(res: dict) -> dict:
+    return {"lift": res["lift - W cos(gamma)"], "drag": res["drag + W sin(gamma)"],
+            "pitch": res["pitching moment"]}
+
+
+def verify_trims(model: TrimModel, results: list[TrimResult], oracle, tol: float = 0.02,
+                 power_tol: float = 0.05, spread=None) -> Verification:
+    """Re-evaluate ``results`` (trim points of ``model``) on ``oracle`` in one batch.
+
+    ``spread`` (optional): a function of the inputs (m, 8) giving the ensemble spread per output
+    (m, k), reported at each point so a user sees where the surrogate extrapolates."""
+    claimed = [r for r in results if r.ok]
+    checks: list[PointCheck] = []
+    res_o = oracle(np.array([r.inputs for r in claimed])) if claimed else None
+    sd = np.asarray(spread(np.array([r.inputs for r in claimed]))) if (
+        spread is not None and claimed) else None
+    k = 0
+    mass_props = mass_properties(model.aircraft)
+    for r in results:
+        if not r.ok:
+            checks.append(PointCheck(model.name, "trim", r.speed, r.status,
+                                     "no trim (surrogate)", r.inputs,
+                                     {k_: math.nan for k_ in _RES_KEYS}, r.power_W, math.nan,
+                                     r.limit or r.message))
+            continue
+        i = k
+        k += 1
+        spread_i = dict(zip(model.outputs, map(float, sd[i]))) if sd is not None else {}
+        if res_o.status[i] != "ok":
+            checks.append(PointCheck(model.name, "trim", r.speed, r.status, "oracle failed",
+                                     r.inputs, {k_: math.nan for k_ in _RES_KEYS}, r.power_W,
+                                     math.nan, f"oracle: {res_o.status[i]}", spread_i))
+            continue
+        o = res_o.row(i)
+        res = _short(trim_residuals(model.aircraft, o, r.inputs,
+                                    math.radians(r.flight_path_angle_deg), mass_props))
+        checks.append(PointCheck(model.name, "trim", r.speed, r.status,
+                                 _verdict(res, r.power_W, o["power"], tol, power_tol), r.inputs,
+                                 res, r.power_W, o["power"], "", spread_i))
+    return Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol,
+                        res_o.message if res_o else "", res_o.time_s if res_o else 0.0)
+
+
+def verify_schedule(model: TrimModel, sched, oracle, tol: float = 0.02,
+                    power_tol: float = 0.05) -> Verification:
+    """Each node of a transition schedule on ``oracle``: the oracle's lift, drag and pitching
+    moment minus the surrogate's at the node's state, as fractions of W (and W c), and the power
+    of both."""
+    x = np.asarray(sched.inputs)
+    res_o = oracle(x)
+    mass_props = mass_properties(model.aircraft)
+    checks = []
+    for i in range(len(x)):
+        pred = model.evaluate(x[i])
+        if res_o.status[i] != "ok":
+            checks.append(PointCheck(model.name, "node", float(x[i, 0]), sched.status,
+                                     "oracle failed", x[i], {k: math.nan for k in _RES_KEYS},
+                                     pred["power"], math.nan, f"oracle: {res_o.status[i]}"))
+            continue
+        o = res_o.row(i)
+        a = _short(trim_residuals(model.aircraft, o, x[i], 0.0, mass_props))
+        b = _short(trim_residuals(model.aircraft, pred, x[i], 0.0, mass_props))
+        res = {k: a[k] - b[k] for k in _RES_KEYS}
+        checks.append(PointCheck(model.name, "node", float(x[i, 0]), sched.status,
+                                 _verdict(res, pred["power"], o["power"], tol, power_tol), x[i],
+                                 res, pred["power"], o["power"], f"t = {sched.time[i]:.2f} s"))
+    return Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol,
+                        res_o.message, res_o.time_s)
+
+
+def plot_verification(ver: Verification, path, title: str = "") -> None:
+    """Worst residual on the oracle and power error against speed, one line per model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for name in dict.fromkeys(p.model for p in ver.points):
+        pts = [p for p in ver.points if p.model == name]
+        v = np.array([p.speed for p in pts])
+        w = np.array([100 * p.worst for p in pts])
+        pe = np.array([100 * p.power_error for p in pts])
+        (line,) = a1.plot(v, w, "o-", label=name)
+        a2.plot(v, pe, "o-", color=line.get_color(), label=name)
+        none = np.array([p.verdict == "no trim (surrogate)" for p in pts])
+        if none.any():
+            a1.plot(v[none], np.zeros(none.sum()), "x", color=line.get_color(), ms=9)
+    a1.axhline(100 * ver.tol, color="k", ls="--", lw=0.8, label=f"tolerance {100 * ver.tol:g} %")
+    a2.axhspan(-100 * ver.power_tol, 100 * ver.power_tol, color="0.9",
+               label=f"+-{100 * ver.power_tol:g} %")
+    a1.set_ylabel("worst residual on the oracle [% of W, W c]")
+    a2.set_ylabel("power error, predicted vs oracle [%]")
+    for ax in (a1, a2):
+        ax.set_xlabel("airspeed [m/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    a1.set_yscale("symlog", linthresh=1.0)
+    fig.suptitle(title or f"trims verified on {ver.oracle} (x: no trim found by the model)")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
