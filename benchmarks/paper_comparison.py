@@ -23,6 +23,7 @@ from vtol_aero.data import bundled
 from vtol_aero.training import Ensemble, TrainConfig, kfold, rmse, train
 
 KINDS = ("lowfi", "ann", "piml-b", "piml-a")
+KEEP_MARKER = "<!-- sections below are written by other benchmarks and kept -->"
 
 
 def main():
@@ -121,7 +122,13 @@ def main():
     else:
         lines += ["", "## 5-fold cross-validation", "", "Not run in this report (pass `--cv`; "
                   "about 45 trainings)."]
-    Path(args.out).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    # sections other benchmarks keep below the marker (benchmarks/bench_verify.py) survive
+    out = Path(args.out)
+    kept = ""
+    if out.is_file() and KEEP_MARKER in out.read_text(encoding="utf-8"):
+        kept = out.read_text(encoding="utf-8").split(KEEP_MARKER, 1)[1]
+    out.write_text("\n".join(lines) + "\n" + (KEEP_MARKER + kept if kept else ""),
+                   encoding="utf-8")
     print("\n".join(lines))
 
 

@@ -107,7 +107,8 @@ class Verification:
         head = ["model", "kind", "speed_mps", "status", "verdict", "lift_residual",
                 "drag_residual", "pitch_residual", "worst_residual", "power_pred_W",
                 "power_oracle_W", "power_error", "alpha_deg", "rpm_star", "rpm_port",
-                "tilt_star_deg", "tilt_port_deg", "elevator_deg", "rpm_hover", "message"]
+                "tilt_star_deg", "tilt_port_deg", "elevator_deg", "rpm_hover", "spread_CL",
+                "spread_Cm", "spread_power", "message"]
         rows = [",".join(head)]
         for p in self.points:
             r = p.residuals
@@ -116,13 +117,17 @@ class Verification:
             rows.append(",".join([p.model, p.kind, f"{p.speed:g}", p.status, p.verdict]
                                  + [f"{v:.6g}" for v in vals]
                                  + [f"{v:.6g}" for v in p.inputs[1:]]
+                                 + [f"{p.spread.get(k, math.nan):.6g}"
+                                    for k in ("CL", "Cm", "power")]
                                  + ['"' + p.message.replace('"', "'") + '"']))
         write_text(path, "\n".join(rows) + "\n")
 
     def table(self) -> str:
         n = max([5] + [len(p.model) for p in self.points])
+        spread = any(p.spread for p in self.points)
         lines = [f"{'model':{n}s} {'V m/s':>6s} {'verdict':>20s} {'lift':>8s} {'drag':>8s} "
-                 f"{'pitch':>8s} {'P pred W':>9s} {'P oracle':>9s} {'P err':>7s}"]
+                 f"{'pitch':>8s} {'P pred W':>9s} {'P oracle':>9s} {'P err':>7s}"
+                 + (f" {'P spread':>9s}" if spread else "")]
         for p in self.points:
             r = p.residuals
             f = lambda v: f"{v:+8.3f}" if math.isfinite(v) else f"{'-':>8s}"  # noqa: E731
@@ -131,7 +136,8 @@ class Verification:
             pp = f"{p.power_pred_W:9.0f}" if math.isfinite(p.power_pred_W) else f"{'-':>9s}"
             lines.append(f"{p.model:{n}s} {p.speed:6.1f} {p.verdict:>20s} "
                          f"{f(r.get('lift', math.nan))} {f(r.get('drag', math.nan))} "
-                         f"{f(r.get('pitch', math.nan))} {pp} {po} {pe}")
+                         f"{f(r.get('pitch', math.nan))} {pp} {po} {pe}"
+                         + (f" {p.spread.get('power', math.nan):9.0f}" if spread else ""))
         return "\n".join(lines)
 
 

@@ -8,6 +8,7 @@ they never print a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -346,12 +347,28 @@ def cmd_train(args) -> int:
         dlo, dhi = ds.bounds.get(k, (lo, hi))
         span = max(dhi - dlo, 1e-12)
         box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
+    cv = None
+    if args.cv:
+        from .training import select_regularisation
+
+        cfg, tc_cv, cv = select_regularisation(
+            cfg, tr.inputs, y, k=args.cv, model=model, progress=not args.quiet,
+            tc=TrainConfig(steps=args.steps, seed=args.seed, learning_rate=args.learning_rate,
+                           time_budget_s=args.time_budget))
+        sel = cv["selected"]
+        _say(args, f"{args.cv}-fold CV selected width {sel['width']}, depth {sel['depth']}, "
+                   f"weight decay {sel['weight_decay']:g}, penalty "
+                   f"{sel['correction_penalty']:g} (held-out loss {sel['cv_loss']:.4g})")
     members, hists, extras = [], [], []
     for k in range(args.ensemble):
         seed = args.seed + k
         tc = TrainConfig(steps=args.steps, seed=seed, learning_rate=args.learning_rate,
                          time_budget_s=args.time_budget)
+        if cv:
+            tc = dataclasses.replace(tc_cv, seed=seed)
         sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
+        if cv:
+            hist.cv = cv
         members.append(sur)
         hists.append(hist)
         extras.append({"data": {"source": ds.source, "rows": len(tr), "header": ds.header},
@@ -803,6 +820,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=int, default=None, help="hidden layers (paper's default)")
     p.add_argument("--activation", default="tanh")
     p.add_argument("--time-budget", type=float, default=None, help="seconds per member")
+    p.add_argument("--cv", type=int, default=0, metavar="K",
+                   help="choose width and regularisation by K-fold cross-validation on the "
+                        "training rows (3-4 settings: trains up to 4 K extra models; default: "
+                        "the settings chosen that way on the bundled trim data)")
     p.add_argument("--force", action="store_true", help="replace an existing model folder")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)

@@ -41,18 +41,23 @@ __all__ = ["SurrogateConfig", "Surrogate", "LowFiSurrogate", "ANN", "PimlA", "Pi
 KINDS = ("lowfi", "ann", "piml-a", "piml-b")
 ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu, "gelu": jax.nn.gelu,
                "softplus": jax.nn.softplus, "silu": jax.nn.silu}
+# (width, depth) of the main network by kind; PIML-A's chosen by cross-validation (see above)
+DEFAULT_NETWORK = {"ann": (150, 4), "piml-b": (200, 6), "piml-a": (64, 3)}
 TRANSFER = ("speed", "alpha", "elevator", "va_star", "vt_star", "va_port", "vt_port", "va_hover",
             "vt_hover")
 
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """Architecture; the defaults are the paper's."""
+    """Architecture. The defaults are the paper's, except PIML-A's transfer network: 3 x 64, the
+    setting that 3-fold cross-validation on the bundled trim data's training rows selected over
+    the paper's 6 x 200 (``benchmarks/select_regularisation.py``; pass width=200, depth=6 for
+    the paper's)."""
 
     kind: str = "piml-a"
     outputs: tuple[str, ...] = OUTPUTS
-    width: int | None = None  # paper: 200 for PIML, 150 for the ANN
-    depth: int | None = None  # hidden layers; paper: 6 for PIML, 4 for the ANN
+    width: int | None = None  # PIML-A 64, PIML-B 200 (paper: 200), ANN 150 (paper)
+    depth: int | None = None  # hidden layers: PIML-A 3, PIML-B 6 (paper: 6), ANN 4 (paper)
     activation: str = "tanh"
     correction_width: int = 64  # PIML-A's output-correction layers
     correction_depth: int = 2
@@ -70,10 +75,10 @@ class SurrogateConfig:
         if bad or not self.outputs:
             raise InputError(f"outputs {list(self.outputs)}: expected a non-empty subset of "
                              f"{list(OUTPUTS)}.")
-        ann = self.kind == "ann"
+        width, depth = DEFAULT_NETWORK.get(self.kind, (200, 6))
         return SurrogateConfig(
             kind=self.kind, outputs=tuple(self.outputs),
-            width=self.width or (150 if ann else 200), depth=self.depth or (4 if ann else 6),
+            width=self.width or width, depth=self.depth or depth,
             activation=self.activation, correction_width=self.correction_width,
             correction_depth=self.correction_depth, extra=dict(self.extra))
 

@@ -48,9 +48,14 @@ from .surrogates import (
 
 __all__ = ["TrainConfig", "History", "train", "save_model", "load_model", "ModelFileError",
            "Ensemble", "rmse", "kfold", "MODEL_FORMAT", "load_meta", "is_ensemble",
+           "select_regularisation", "CV_GRID",
            "load_any"]
 
 MODEL_FORMAT = 2  # 2: model.json carries a sha256 of its own content
+# AdamW weight decay by kind, chosen by 3-fold cross-validation on the bundled trim data's
+# training rows (ANN: 150 x 4 at 1e-4 / 1e-2 / 0.1 / 1 / 3 / 10 gave held-out losses 0.211 /
+# 0.202 / 0.204 / 0.193 / 0.186 / 0.192; PIML-A: benchmarks/select_regularisation.py)
+DEFAULT_WEIGHT_DECAY = {"ann": 3.0, "piml-a": 1e-4, "piml-b": 1e-4, "lowfi": 0.0}
 
 
 @dataclass
@@ -66,11 +71,14 @@ class TrainConfig:
     seed: int = 0
     time_budget_s: float | None = None
     # regularisation (recorded in model.json with the rest of this config)
-    weight_decay: float = 1e-4  # decoupled (AdamW) decay of every network weight
+    # decoupled (AdamW) decay of every network weight; None: the kind's default below
+    weight_decay: float | None = None
     # PIML-A: penalty on the mean square of the output correction and of the transfer values'
     # departure from their pretrained (physics) values, both in normalised units, so that the
     # networks leave the physics alone where the data do not ask for a change
-    correction_penalty: float = 1e-2
+    correction_penalty: float = 1e-1  # (with 3 x 64 PIML-A: selected by 3-fold CV, see above)
+    # ... applied also at this many of the pretraining Latin-hypercube points, away from the data
+    anchor_points: int = 256
     # PIML-A / PIML-B: outputs whose learned model does worse than the bare physics on the
     # held-out training rows come from the physics (never worse than its own physics)
     physics_gate: bool = True
@@ -180,7 +188,27 @@ def _pretrain(sur: PimlA, x_box_lo, x_box_hi, tc: TrainConfig, progress: bool):
     for _ in tqdm(range(tc.pretrain_steps), desc="PIML-A transfer warm start", leave=False,
                   disable=not progress):
         params, state, val = step(params, state)
-    return eqx.tree_at(lambda m: m.transfer, sur, eqx.combine(params, static)), float(val)
+    return eqx.tree_at(lambda m: m.transfer, sur, eqx.combine(params, static)), float(val), x
+
+
+def _anchors(sur: PimlA, xa):
+    """The physics prior away from the data: at anchor inputs ``xa`` (Latin-hypercube points of
+    the training box), the pretrained transfer values and the physics outputs they give (both
+    normalised), computed once. The penalty keeps the transfer network at those values and the
+    correction network at zero there, so where no data ask for a change PIML-A stays with its
+    physics instead of offering the optimiser a hole to fall into."""
+    net, xn = sur.transfer, sur.x_norm
+    t0 = jax.jit(jax.vmap(lambda xi: net(xn(xi))))(xa)
+    z0 = sur.y_norm(jax.jit(jax.vmap(lambda xi: sur.physics_outputs(xi)))(xa))
+    return xa, t0, z0
+
+
+def _anchor_penalty(sur: PimlA, anchors):
+    xa, t0, z0 = anchors
+    xz = jax.vmap(sur.x_norm)(xa)
+    t = jax.vmap(sur.transfer)(xz)
+    c = jax.vmap(sur.correction)(jnp.concatenate([xz, z0], axis=1))
+    return jnp.mean(c**2) + jnp.mean((t - t0) ** 2)
 
 
 def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = None,
@@ -204,13 +232,19 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     i_stop, i_fit = perm[:n_stop], perm[n_stop:]
     key = jax.random.PRNGKey(tc.seed)
     sur = build(cfg, x[i_fit], y[i_fit], model=model, key=key)
+    if tc.weight_decay is None:
+        tc = dataclasses.replace(tc, weight_decay=DEFAULT_WEIGHT_DECAY[cfg.kind])
     hist = History(config=asdict(tc))
     t0 = time.perf_counter()
     if cfg.kind == "lowfi":
         hist.stopped = "no parameters"
         return sur, hist
+    anchors = None
     if isinstance(sur, PimlA) and tc.pretrain_steps > 0:
-        sur, hist.pretrain_loss = _pretrain(sur, x.min(axis=0), x.max(axis=0), tc, progress)
+        sur, hist.pretrain_loss, xp = _pretrain(sur, x.min(axis=0), x.max(axis=0), tc,
+                                                progress)
+        if tc.anchor_points and tc.correction_penalty:
+            anchors = _anchors(sur, xp[:tc.anchor_points])
 
     xf, yf = jnp.asarray(x[i_fit]), jnp.asarray(y[i_fit])
     xs, ys = jnp.asarray(x[i_stop]), jnp.asarray(y[i_stop])
@@ -225,7 +259,10 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     @eqx.filter_jit
     def step(params, state):
         def loss(p):
-            fit, pen = _loss_terms(eqx.combine(p, static), xf, yf, aux_f)
+            s = eqx.combine(p, static)
+            fit, pen = _loss_terms(s, xf, yf, aux_f)
+            if anchors is not None:
+                pen = pen + _anchor_penalty(s, anchors)
             return fit + lam * pen, fit
         (_, val), g = eqx.filter_value_and_grad(loss, has_aux=True)(params)
         upd, state = opt.update(g, state, params)
@@ -316,6 +353,69 @@ def kfold(ds: Dataset, kind: str, k: int = 5, seeds=(0, 1, 2), outputs=None, tc=
                            model=model, tc=tcs, progress=progress)
             out[si, fi] = rmse(sur, x[test], y[test])
     return out
+
+
+# a small grid of regularisation settings for :func:`select_regularisation` (``--cv K``)
+CV_GRID = {
+    "piml-a": ({"width": 64, "depth": 3, "weight_decay": 1e-4, "correction_penalty": 1e-1},
+               {"width": 64, "depth": 3, "weight_decay": 1e-2, "correction_penalty": 1e-1},
+               {"width": 64, "depth": 3, "weight_decay": 1e-4, "correction_penalty": 1e-2},
+               {"width": 200, "depth": 6, "weight_decay": 1e-4, "correction_penalty": 1e-1}),
+    "piml-b": ({"width": 64, "depth": 3, "weight_decay": 1e-4},
+               {"width": 200, "depth": 6, "weight_decay": 1e-4},
+               {"width": 200, "depth": 6, "weight_decay": 1e-2}),
+    "ann": ({"width": 150, "depth": 4, "weight_decay": 1e-4},
+            {"width": 150, "depth": 4, "weight_decay": 3.0},
+            {"width": 64, "depth": 2, "weight_decay": 1.0},
+            {"width": 150, "depth": 4, "weight_decay": 10.0}),
+}
+
+
+def select_regularisation(config: SurrogateConfig, x, y, k: int = 3, grid=None,
+                          tc: TrainConfig | None = None, model=None, progress=True):
+    """k-fold cross-validation on the rows x, y (training rows only) over ``grid`` (dicts of
+    ``width``, ``depth`` and TrainConfig fields). Returns (config, TrainConfig, record): the
+    setting with the least held-out loss (mean squared error of the normalised outputs over
+    the folds) and the table of every setting, for model.json."""
+    from tqdm.auto import tqdm
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    grid = grid or CV_GRID.get(config.kind)
+    if not grid:
+        from .model import InputError
+
+        raise InputError(f"cross-validation: nothing to choose for a {config.kind!r} model. "
+                         "Fix: drop --cv.")
+    if k < 2 or k > len(x) // 4:
+        from .model import InputError
+
+        raise InputError(f"cross-validation: {k} folds for {len(x)} rows; expected 2 to "
+                         f"{max(2, len(x) // 4)} (at least 4 rows a fold).")
+    base = tc or TrainConfig()
+    folds = np.array_split(np.random.default_rng(base.seed).permutation(len(x)), k)
+    table = []
+    bar = tqdm(total=len(grid) * k, desc=f"{k}-fold CV", disable=not progress)
+    for setting in grid:
+        arch = {a: setting[a] for a in ("width", "depth") if a in setting}
+        cfg = dataclasses.replace(config, **arch)
+        tcs = dataclasses.replace(base, **{f: v for f, v in setting.items() if f not in arch})
+        losses = []
+        for test in folds:
+            fit = np.setdiff1d(np.arange(len(x)), test)
+            sur, _ = train(cfg, x[fit], y[fit], model=model, tc=tcs, progress=False)
+            z = (np.asarray(sur.batch(x[test])) - y[test]) / np.asarray(sur.y_norm.std)
+            losses.append(float(np.mean(z**2)))
+            bar.update()
+        table.append({**setting, "cv_loss": float(np.mean(losses)), "fold_losses": losses})
+    bar.close()
+    best = min(table, key=lambda r: r["cv_loss"])
+    arch = {a: best[a] for a in ("width", "depth") if a in best}
+    tc_best = dataclasses.replace(base, **{f: best[f] for f in best
+                                           if f not in arch and f not in ("cv_loss",
+                                                                          "fold_losses")})
+    return (dataclasses.replace(config, **arch), tc_best,
+            {"folds": k, "table": table, "selected": {f: v for f, v in best.items()
+                                                       if f != "fold_losses"}})
 
 
 # ------------------------------------------------------------------------------ save / load
