@@ -84,8 +84,9 @@ def main():
         f"Data: `vtol_aero/data/paper_protocol.csv`, SYNTHETIC (the project's reference model, "
         f"not CHARM): {ds.header.get('usable', '')}; {len(tr)} train / {len(va)} validation "
         "rows. Coefficients on q_ref; power in W.", "",
-        f"Training: PIML-A / PIML-B {args.steps} Adam steps, ANN {args.ann_steps}, early "
-        "stopping on 15 % of the train rows, seeds " + ", ".join(map(str, seeds)) + ".", "",
+        f"Training: PIML-A / PIML-B {args.steps} AdamW steps, ANN {args.ann_steps}, early "
+        "stopping on 15 % of the train rows, seeds " + ", ".join(map(str, seeds)) + "; the "
+        "default regularisation and physics gate (docs/surrogates.md).", "",
         "## RMSE on the validation rows (mean over seeds)", "",
         "| output | validation std | " + " | ".join(KINDS) + " | best |",
         "|---|---:|" + "---:|" * len(KINDS) + "---|",

@@ -146,3 +146,26 @@ def test_cli_train_and_evaluate_model(tmp_path, capsys):
     assert main(["train", "--model", "ann", "--data", str(tmp_path / "none.csv"), "--out",
                  str(out / "x")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_cross_validation_scores_each_setting_on_held_out_folds(data):
+    """select_regularisation (vtol-aero train --cv): a weight decay so strong that the network
+    collapses to its output bias (AdamW: lr x decay ~ 1 per step) must score as the constant
+    predictor that guesses each fold's training mean, computed here with numpy; a plain network
+    beats it on these rows and is selected."""
+    from vtol_aero.training import select_regularisation
+
+    x, y = data
+    cfg = SurrogateConfig(kind="ann", outputs=("CL", "Cm", "power"), **SMALL)
+    grid = ({"width": 16, "depth": 2, "weight_decay": 0.0},
+            {"width": 16, "depth": 2, "weight_decay": 300.0})
+    _, tc, rec = select_regularisation(cfg, x, y, k=2, grid=grid, progress=False,
+                                       tc=TrainConfig(steps=300, early_stop_fraction=0.0))
+    folds = np.array_split(np.random.default_rng(0).permutation(len(x)), 2)
+    const = []
+    for test in folds:
+        fit = np.setdiff1d(np.arange(len(x)), test)
+        mu, sd = y[fit].mean(axis=0), y[fit].std(axis=0)
+        const.append(np.mean(((y[test] - mu) / sd) ** 2))
+    assert rec["table"][1]["cv_loss"] == pytest.approx(np.mean(const), rel=0.1)
+    assert rec["selected"]["weight_decay"] == 0.0 and tc.weight_decay == 0.0

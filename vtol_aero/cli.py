@@ -355,10 +355,9 @@ def cmd_train(args) -> int:
             cfg, tr.inputs, y, k=args.cv, model=model, progress=not args.quiet,
             tc=TrainConfig(steps=args.steps, seed=args.seed, learning_rate=args.learning_rate,
                            time_budget_s=args.time_budget))
-        sel = cv["selected"]
-        _say(args, f"{args.cv}-fold CV selected width {sel['width']}, depth {sel['depth']}, "
-                   f"weight decay {sel['weight_decay']:g}, penalty "
-                   f"{sel['correction_penalty']:g} (held-out loss {sel['cv_loss']:.4g})")
+        sel = ", ".join(f"{k} {v:g}" for k, v in cv["selected"].items() if k != "cv_loss")
+        _say(args, f"{args.cv}-fold CV selected {sel} (held-out loss "
+                   f"{cv['selected']['cv_loss']:.4g})")
     members, hists, extras = [], [], []
     for k in range(args.ensemble):
         seed = args.seed + k
