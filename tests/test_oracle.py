@@ -64,10 +64,15 @@ def test_a_malformed_or_missing_oracle_is_a_clear_error(tmp_path):
         make_oracle("refrence")
 
 
+@pytest.fixture(scope="module")
+def reference():
+    return ReferenceOracle(progress=False)  # compiled once (about 20 s) for this module
+
+
 @pytest.mark.slow
-def test_the_example_oracle_equals_the_reference_oracle():
+def test_the_example_oracle_equals_the_reference_oracle(reference):
     # docs/example_oracle.py (the documented protocol) against the in-process reference model
-    a = ReferenceOracle(progress=False)(X)
+    a = reference(X)
     b = CommandOracle(f"{sys.executable} {DOCS / 'example_oracle.py'}")(X)
     assert list(a.status) == list(b.status)
     ok = a.ok
@@ -75,13 +80,15 @@ def test_the_example_oracle_equals_the_reference_oracle():
 
 
 @pytest.mark.slow
-def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys):
+def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys, reference,
+                                                               monkeypatch):
     """`vtol-aero verify` on the low-fidelity model with the low-fidelity model itself as an
     external oracle: the residuals must then be the trim's own (below the solver's 1e-6), and the
     power identical, so every trim holds. With the reference model as the oracle the lift
     residual must equal (L_ref - W) / W computed here from the reference model's CL."""
     from vtol_aero.cli import main
 
+    monkeypatch.chdir(tmp_path)
     oracle = tmp_path / "lowfi_oracle.py"
     oracle.write_text(
         "import sys, numpy as np\n"
@@ -100,16 +107,19 @@ def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys)
     for p in doc["points"]:
         assert p["verdict"] == "holds" and p["worst_residual"] < 1e-6
         assert p["power_error"] == pytest.approx(0.0, abs=1e-9)
+    assert not (tmp_path / "verify.csv").exists()  # --json without --out: no CSV written
     # the reference model as the oracle: lift residual from its CL, by hand
-    code = main(["verify", "--model", "lowfi", "--speed", "35", "--json", "--quiet",
-                 "--out", str(tmp_path / "v.csv")])
-    doc = json.loads(capsys.readouterr().out)
-    p = doc["points"][0]
-    y = ReferenceOracle(progress=False)(np.array([p["inputs"]])).outputs[0]
+    import trim
+    from trim.verify import verify_trims
+
+    model = trim.TrimModel.lowfi()
+    ver = verify_trims(model, [trim.solve_trim(model, 35.0)], reference)
+    p = ver.points[0]
+    y = reference(np.array([p.inputs])).outputs[0]
     q_s = 0.5 * 1.225 * 30.0**2 * 0.9  # q_ref S of the default aircraft (docs/default_aircraft)
     w = 25.0 * 9.80665
-    assert p["residuals"]["lift"] == pytest.approx(y[0] * q_s / w - 1.0, abs=1e-9)
-    assert p["power_oracle_W"] == pytest.approx(y[6], rel=1e-9)
-    assert code == (0 if p["verdict"] == "holds" else 1)
-    assert math.isfinite(p["power_error"])
+    assert p.residuals["lift"] == pytest.approx(y[0] * q_s / w - 1.0, abs=1e-9)
+    assert p.power_oracle_W == pytest.approx(y[6], rel=1e-9)
+    assert math.isfinite(p.power_error)
+    ver.to_csv(tmp_path / "v.csv")
     assert (tmp_path / "v.csv").read_text().splitlines()[1].startswith("lowfi,trim,35,")
