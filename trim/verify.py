@@ -225,16 +225,19 @@ def plot_verification(ver: Verification, path, title: str = "") -> None:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for name in dict.fromkeys(p.model for p in ver.points):
+    floor = 0.05  # [%] where "no trim" points are drawn on the log axis
+    styles = [("o", "-"), ("s", "--"), ("^", "-."), ("D", ":"), ("v", "-")]
+    for k, name in enumerate(dict.fromkeys(p.model for p in ver.points)):
+        mk, ls = styles[k % len(styles)]
         pts = [p for p in ver.points if p.model == name]
         v = np.array([p.speed for p in pts])
         w = np.array([100 * p.worst for p in pts])
         pe = np.array([100 * p.power_error for p in pts])
-        (line,) = a1.plot(v, w, "o-", label=name)
-        a2.plot(v, pe, "o-", color=line.get_color(), label=name)
+        (line,) = a1.plot(v, w, marker=mk, ls=ls, mfc="none", label=name)
+        a2.plot(v, pe, marker=mk, ls=ls, mfc="none", color=line.get_color(), label=name)
         none = np.array([p.verdict == "no trim (surrogate)" for p in pts])
         if none.any():
-            a1.plot(v[none], np.zeros(none.sum()), "x", color=line.get_color(), ms=9)
+            a1.plot(v[none], np.full(none.sum(), floor), "x", color=line.get_color(), ms=9)
     a1.axhline(100 * ver.tol, color="k", ls="--", lw=0.8, label=f"tolerance {100 * ver.tol:g} %")
     a2.axhspan(-100 * ver.power_tol, 100 * ver.power_tol, color="0.9",
                label=f"+-{100 * ver.power_tol:g} %")
@@ -244,8 +247,10 @@ def plot_verification(ver: Verification, path, title: str = "") -> None:
         ax.set_xlabel("airspeed [m/s]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    a1.set_yscale("symlog", linthresh=1.0)
-    fig.suptitle(title or f"trims verified on {ver.oracle} (x: no trim found by the model)")
+    a1.set_yscale("log")
+    a1.set_ylim(bottom=0.5 * floor)
+    fig.suptitle(title or f"trims verified on {ver.oracle} (x at the bottom: the model found no "
+                 "trim; gaps: the oracle could not evaluate the state)")
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
