@@ -384,14 +384,8 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _load_any(path, aircraft):
-    """A saved model folder, or an ensemble's folder."""
-    from .training import load_any
-
-    return load_any(path, aircraft)
-
-
 def cmd_evaluate_model(args) -> int:
+    import shutil
     from pathlib import Path
 
     import jax
@@ -401,7 +395,7 @@ def cmd_evaluate_model(args) -> int:
     from .paper import _indices, paper_operating_point
     from .plotting import plot_corrections, plot_histories, plot_rmse_bars, plot_scatter
     from .surrogates import PimlA, PimlB
-    from .training import Ensemble
+    from .training import Ensemble, load_any
 
     check_outputs([args.output], args.force, folders=True)
     ds = load_dataset(args.data)
@@ -409,7 +403,7 @@ def cmd_evaluate_model(args) -> int:
     if len(part) == 0:
         raise DataError(f"{ds.source}: no usable rows in split '{args.split}'. Fix: use --split "
                         "all, or a dataset with a split column.")
-    models = {Path(d).name: _load_any(d, None) for d in args.models}
+    models = {Path(d).name: load_any(d, None) for d in args.models}
     first = next(iter(models.values()))
     outputs = (first.members[0] if isinstance(first, Ensemble) else first).output_names
     for name, m in models.items():
@@ -432,39 +426,43 @@ def cmd_evaluate_model(args) -> int:
     std = truth.std(axis=0)
     final = Path(args.output)
     out = staging_folder(final)  # written whole, then renamed into place
-    lines = ["model," + ",".join(outputs)] + [
-        f"{n}," + ",".join(f"{v:.6g}" for v in t) for n, t in table.items()]
-    lines.append("data_std," + ",".join(f"{v:.6g}" for v in std))
-    (out / "rmse.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    plot_rmse_bars(list(table), outputs, list(table.values()), out / "rmse.png", std=std)
-    plot_scatter(list(preds), outputs, list(preds.values()), truth, out / "scatter.png")
-    hist = {}
-    for name, d in zip(models, args.models):
-        meta = Path(d) / "model.json"
-        if meta.is_file():
-            hist[name] = json.loads(meta.read_text()).get("history")
-    plot_histories(hist, out / "convergence.png")
-    speed = part.inputs[:, 0]
-    for name, m in models.items():
-        if isinstance(m, PimlA):
-            phys = np.asarray(jax.jit(jax.vmap(m.physics_outputs))(x))
-            corr = (preds[name] - phys) / std
-            plot_corrections(speed, outputs, corr, out / f"{name}_output_corrections.png",
-                             f"{name}: output correction (after - before) / std", "correction")
-        if isinstance(m, PimlB):
-            mm = m.model
-            rs0 = jax.jit(jax.vmap(lambda xi, mm=mm: mm.propeller(
-                paper_operating_point(mm, xi))[0]))(x)
-            rs1 = jax.jit(jax.vmap(m.corrected))(x, rs0)
+    try:
+        lines = ["model," + ",".join(outputs)] + [
+            f"{n}," + ",".join(f"{v:.6g}" for v in t) for n, t in table.items()]
+        lines.append("data_std," + ",".join(f"{v:.6g}" for v in std))
+        (out / "rmse.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        plot_rmse_bars(list(table), outputs, list(table.values()), out / "rmse.png", std=std)
+        plot_scatter(list(preds), outputs, list(preds.values()), truth, out / "scatter.png")
+        hist = {}
+        for name, d in zip(models, args.models):
+            meta = Path(d) / "model.json"
+            if meta.is_file():
+                hist[name] = json.loads(meta.read_text()).get("history")
+        plot_histories(hist, out / "convergence.png")
+        speed = part.inputs[:, 0]
+        for name, m in models.items():
+            if isinstance(m, PimlA):
+                phys = np.asarray(jax.jit(jax.vmap(m.physics_outputs))(x))
+                corr = (preds[name] - phys) / std
+                plot_corrections(speed, outputs, corr, out / f"{name}_output_corrections.png",
+                                 f"{name}: output correction (after - before) / std", "correction")
+            if isinstance(m, PimlB):
+                mm = m.model
+                rs0 = jax.jit(jax.vmap(lambda xi, mm=mm: mm.propeller(
+                    paper_operating_point(mm, xi))[0]))(x)
+                rs1 = jax.jit(jax.vmap(m.corrected))(x, rs0)
 
-            i_s, i_p, hover, _ = _indices(mm)
-            cols = [i_s, i_p, hover[0]]
-            dv = np.concatenate([np.asarray(rs1.va - rs0.va)[:, cols],
-                                 np.asarray(rs1.vt - rs0.vt)[:, cols]], axis=1)
-            plot_corrections(speed, ["va star", "va port", "va hover", "vt star", "vt port",
-                                     "vt hover"], dv, out / f"{name}_induced_corrections.png",
-                             f"{name}: induced-velocity correction", "m/s")
-    replace_folder(out, final)
+                i_s, i_p, hover, _ = _indices(mm)
+                cols = [i_s, i_p, hover[0]]
+                dv = np.concatenate([np.asarray(rs1.va - rs0.va)[:, cols],
+                                     np.asarray(rs1.vt - rs0.vt)[:, cols]], axis=1)
+                plot_corrections(speed, ["va star", "va port", "va hover", "vt star", "vt port",
+                                         "vt hover"], dv, out / f"{name}_induced_corrections.png",
+                                 f"{name}: induced-velocity correction", "m/s")
+        replace_folder(out, final)
+    except BaseException:  # nothing half-written is left beside the target
+        shutil.rmtree(out, ignore_errors=True)
+        raise
     out = final
     if args.json:
         print(json.dumps({"rows": len(part), "split": args.split, "outputs": list(outputs),
