@@ -112,7 +112,18 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
             res = np.abs([v["lift_residual"][k], v["drag_residual"][k], v["pitch_residual"][k]])
             perr = abs(v["power_pred_W"][k] / v["power_oracle_W"][k] - 1.0)
             assert (v["verdict"][k] == "holds") == bool(res.max() <= 0.02 and perr <= 0.05)
-        # transition: duration and energy = the trapezoidal integral of the CSV's power
+    # refine: its verify.csv is the report's table; 'holds' = within 1 % and 3 % (recomputed)
+    rv = _csv(out / "refine" / "verify.csv")
+    assert (out / "refine" / "model" / "refined.json").is_file()
+    assert len(t["refine"]) - 1 == len(np.atleast_1d(rv["verdict"])) == 3
+    for shown, k in zip(t["refine"][1:], range(3), strict=True):
+        verdict = np.atleast_1d(rv["verdict"])[k]
+        assert shown[4] == verdict
+        if verdict in ("holds", "fails"):
+            worst = np.atleast_1d(rv["worst_residual"])[k]
+            perr = abs(np.atleast_1d(rv["power_error"])[k])
+            assert (verdict == "holds") == bool(worst <= 0.01 and perr <= 0.03)
+    # transition: duration and energy = the trapezoidal integral of the CSV's power
     tr = _csv(out / "transition.csv")
     energy_kj = np.trapezoid(tr["power_W"], tr["time_s"]) / 1000.0
     shown = [float(v) for v in t["transition"][1]]

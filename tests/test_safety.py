@@ -288,6 +288,9 @@ re_exp = -0.7
     (["transition", "--final-speed", "200"], "outside"),
     (["transition", "--nodes", "100000", "--guess", "ramp"], "GiB"),
     (["evaluate", "--speed", "1e6", "--alpha-deg", "2", "--rpm", "tilt=6000"], "Mach"),
+    (["refine", "--model", "lowfi", "--data", "trim", "--out", "r"], "model folder"),
+    (["refine", "--model", ".", "--data", "trim", "--out", "r", "--budget", "0"], "--budget"),
+    (["refine", "--model", ".", "--data", "trim", "--out", "r", "--resume"], "--resume"),
 ])
 def test_bad_requests_exit_2_in_seconds(capsys, case, words):
     code, err = run_cli(capsys, *case, limit_s=10)

@@ -92,9 +92,22 @@ class TrimModel:
         """A model folder written by ``vtol-aero train``: the trusted box is its training rows'
         range, recorded in model.json. An ensemble's folder gives the members' mean, and
         :attr:`spread` their standard deviation."""
+        from vtol_aero.discrepancy import Refined, is_refined, load_refined
         from vtol_aero.training import Ensemble, load_any, load_meta
 
         folder = Path(folder)
+        if is_refined(folder):  # written by 'vtol-aero refine': a base model + a discrepancy
+            meta, disc = load_refined(folder)
+            base = TrimModel.load(folder / "base", aircraft)
+            if list(base.outputs) != list(meta["outputs"]):
+                raise ModelFileError(f"{folder}: refined.json's outputs {meta['outputs']} are not "
+                                     f"the base model's {list(base.outputs)}. Fix: rerun "
+                                     "'vtol-aero refine'.")
+            model = TrimModel(folder.name, Refined(base.fun, disc, base.outputs), base.outputs,
+                              base.box, base.aircraft)
+            model.spread = base.spread
+            model.origin = ("folder", str(folder), model.aircraft)
+            return model
         sur = load_any(folder, aircraft)
         members = sur.members if isinstance(sur, Ensemble) else [sur]
         first = folder / "member-0" if isinstance(sur, Ensemble) else folder

@@ -64,6 +64,9 @@ class TrimResult:
     active_bounds: list = field(default_factory=list)
     limit: str = ""  # the limit that blocks an infeasible point
     multipliers: tuple | None = field(default=None, repr=False)  # IPOPT's (lam_x, lam_g)
+    # the other starts' trims, [(inputs (8,), power [W])], distinct from this one: local optima
+    # that cost more on this model (and may cost less on the truth)
+    alternatives: list = field(default_factory=list, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -340,10 +343,13 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     iters = 0
     t_total = 0.0
     weights = ELASTIC_WEIGHTS if elastic else (0.0,)
+    local = []  # every start's trim: the other local optima (refine asks the oracle there too)
     for start, lam in list(zip(starts, lams))[:max_starts]:
         cand = attempt(start, lam, weights[0])
         iters += int(cand[6].get("iter_count", 0))
         t_total += cand[7]
+        if cand[0]:
+            local.append((cand[3], -cand[1]))
         if best is None or (cand[0], cand[1]) > (best[0], best[1]):
             best = cand
         if cand[0] and x0:
@@ -360,6 +366,11 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
             best = cand  # the escalated point names the limits of an infeasible cell
     ok, _, u, x, res, out, st, _ = best
     multipliers = st.get("lam")
+    others = []
+    for xo, po in local:  # distinct from the chosen trim and from each other
+        if all(np.max(np.abs(xo - y) / np.where(model.hi > model.lo, model.hi - model.lo, 1.0))
+               > 1e-3 for y in [x] + [o[0] for o in others]):
+            others.append((xo, po))
     active, worst = _describe(nlp, u, res, fixed)
     if ok:
         status = "trimmed"
@@ -380,7 +391,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                       message=msg, inputs=x, controls=controls_dict(model, x),
                       power_W=float(out["power"]), residuals=res, outputs=out,
                       iterations=iters, time_s=t_total, active_bounds=active, limit=limit,
-                      multipliers=multipliers)
+                      multipliers=multipliers, alternatives=others)
 
 
 @dataclass

@@ -36,7 +36,7 @@ class PointCheck:
     kind: str  # "trim" or "node"
     speed: float
     status: str  # the surrogate's status at this point ("trimmed", "infeasible", "optimal", ...)
-    verdict: str  # "holds", "fails", "no trim (surrogate)", "oracle failed"
+    verdict: str  # "holds", "fails", "no trim (surrogate)", "oracle failed", "not verified"
     inputs: np.ndarray  # (8,)
     residuals: dict  # lift / drag / pitch on the oracle, fractions of W (and W c)
     power_pred_W: float
@@ -85,11 +85,11 @@ class Verification:
         out = {}
         for p in self.points:
             s = out.setdefault(p.model, {"points": 0, "holds": 0, "fails": 0, "no_trim": 0,
-                                         "oracle_failed": 0, "worst_residual": 0.0,
-                                         "worst_power_error": 0.0})
+                                         "oracle_failed": 0, "not_verified": 0,
+                                         "worst_residual": 0.0, "worst_power_error": 0.0})
             s["points"] += 1
-            key = {"holds": "holds", "fails": "fails", "no trim (surrogate)": "no_trim"}.get(
-                p.verdict, "oracle_failed")
+            key = {"holds": "holds", "fails": "fails", "no trim (surrogate)": "no_trim",
+                   "not verified": "not_verified"}.get(p.verdict, "oracle_failed")
             s[key] += 1
             if math.isfinite(p.worst):
                 s["worst_residual"] = max(s["worst_residual"], p.worst)

@@ -104,6 +104,17 @@ EPILOG_VERIFY = """examples:
 exit status 0 when every trim a model claims holds on the oracle, 1 when one does not
 """
 
+EPILOG_REFINE = """examples:
+  vtol-aero refine --model models/piml-a --data trim --budget 40 --out refined
+  vtol-aero trim --model refined/model --speed 0,5,10    # every command reads the refined model
+  vtol-aero refine --model models/piml-a --data trim --out refined --resume   # after Ctrl-C
+  vtol-aero refine --model m --data mine.csv --oracle "python my_cfd.py" --budget 20 --out r
+Each round trims the model at the open speeds (inside a trust region), asks the oracle there in
+one batch (checkpointed to OUT/oracle_rows.csv as it returns) and fits a local correction; it
+stops when every trim holds (exit 0) or the budget is spent (exit 1). OUT gets model/, data.csv
+(the dataset with the new rows), verify.csv, refine.json and refine.png. docs/refine.md explains.
+"""
+
 EPILOG_DEMO = """examples:
   vtol-aero demo                      # ~6 minutes on 2 cores; open vtol-aero-demo/report.html
   vtol-aero demo --quick -o try       # ~3.5 minutes, smaller budgets (stated in the report)
@@ -746,6 +757,56 @@ def cmd_verify(args) -> int:
     return 0 if ver.holds else 1
 
 
+def cmd_refine(args) -> int:
+    from pathlib import Path
+
+    from trim.refine import CHECKPOINT, refine, write_result
+
+    from .data import load_dataset
+    from .files import write_text
+
+    for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} {v:g}: expected a fraction > 0, e.g. 0.01 for 1 %.")
+    if args.budget < 1 or args.budget > 10000:
+        raise InputError(f"--budget {args.budget}: expected 1 to 10000 oracle rows.")
+    if not 1 <= args.max_rounds <= 200:
+        raise InputError(f"--max-rounds {args.max_rounds}: expected 1 to 200.")
+    speeds = _floats(args.speed, "speed")
+    if len(speeds) > 200:
+        raise InputError(f"--speed: {len(speeds)} speeds; at most 200 per call.")
+    if args.model == "lowfi" or not Path(args.model).is_dir():
+        raise InputError(f"--model {args.model}: expected a model folder written by 'vtol-aero "
+                         "train' (refine adds a correction to a saved model; for the physics "
+                         "alone, 'vtol-aero train --model lowfi --data D --out F' writes one).")
+    out = Path(args.out)
+    if args.resume:
+        if not (out / CHECKPOINT).is_file():
+            raise InputError(f"--resume: {out / CHECKPOINT} does not exist. Fix: run without "
+                             "--resume, or give the folder of an interrupted refine.")
+    else:
+        check_outputs([out], args.force, folders=True)
+    ds = load_dataset(args.data)
+    model = _trim_model(args)
+    oracle = _oracle(args)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "refine.json", json.dumps({"status": "running", "command": " ".join(
+        args.argv or [])}) + "\n")
+    say = None if (args.quiet or args.json) else print
+    res = refine(model, oracle, speeds, dataset=ds, budget=args.budget, tol=args.tol,
+                 power_tol=args.power_tol, max_rounds=args.max_rounds,
+                 explore=not args.no_explore, folder=out,
+                 resume=args.resume, progress=not args.quiet, say=say)
+    paths = write_result(res, out, args.model, overwrite=True)
+    if args.json:
+        print(res.to_json())
+    else:
+        print(res.verification.table())
+        print(res.message)
+        _say(args, f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0 if res.status == "converged" else 1
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -906,9 +967,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="'lowfi' or a saved model folder; repeatable (default lowfi)")
     p.add_argument("--speed", default="0,5,10,15,20,25,30,35,40,45",
                    help="comma-separated speeds [m/s]")
-    p.add_argument("--oracle", default="reference",
-                   help="'reference' (the bundled data's source) or a command line that reads "
-                        "an inputs CSV and writes an outputs CSV (docs/oracle.md)")
+    _add_oracle(p)
     _add_oracle_tolerances(p)
     p.add_argument("--out", default=None,
                    help="CSV file (default verify.csv; with --json, none unless given)")
@@ -917,15 +976,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_verify)
+    p = sub.add_parser("refine", help="spend oracle rows where the trims are: correct a saved "
+                       "model until its trims hold on the data's source", epilog=EPILOG_REFINE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", required=True, help="a saved model folder ('vtol-aero train')")
+    p.add_argument("--data", required=True,
+                   help="its training data: 'paper', 'trim' or a dataset CSV (gets the new rows)")
+    p.add_argument("--speed", default="0,5,10,15,20,25,30,35,40,45",
+                   help="comma-separated speeds [m/s] whose trims must hold")
+    _add_oracle(p)
+    _add_oracle_tolerances(p, tol=0.01, power_tol=0.03)
+    p.add_argument("--budget", type=int, default=40, help="oracle rows to spend at most")
+    p.add_argument("--max-rounds", type=int, default=12, help="rounds at most")
+    p.add_argument("--no-explore", action="store_true",
+                   help="do not ask, in round 0, at the model's other local trims and its "
+                        "wing-borne trim (fewer rows; the least-power trim may be missed)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted refine in --out from its checkpoint (no oracle "
+                        "row is asked twice)")
+    p.add_argument("--force", action="store_true", help="start again in an existing --out")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_refine)
     return parser
 
 
-def _add_oracle_tolerances(p):
+def _add_oracle(p):
+    p.add_argument("--oracle", default="reference",
+                   help="'reference' (the bundled data's source) or a command line that reads "
+                        "an inputs CSV and writes an outputs CSV (docs/oracle.md)")
+
+
+def _add_oracle_tolerances(p, tol=0.02, power_tol=0.05):
     p.add_argument("--oracle-timeout", type=float, default=3600.0, metavar="SECONDS",
                    help="stop an external oracle after this long (its returned rows are kept)")
-    p.add_argument("--tol", type=float, default=0.02,
+    p.add_argument("--tol", type=float, default=tol,
                    help="force residual tolerance, fraction of W (and W c for pitch)")
-    p.add_argument("--power-tol", type=float, default=0.05,
+    p.add_argument("--power-tol", type=float, default=power_tol,
                    help="power tolerance, fraction of the oracle's power")
 
 

@@ -13,8 +13,10 @@ dataset). The steps:
    trained network through the CasADi bridge);
 5. ``verify``: every model's trims at several speeds re-evaluated on the reference model (the
    data's source): do they hold?
-6. ``corridor``: PIML-A's transition corridor;
-7. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
+6. ``refine``: PIML-A corrected where its trims are, with a small budget of reference-model
+   rows (``trim.refine``), and its trims verified again;
+7. ``corridor``: PIML-A's transition corridor;
+8. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
 
 The report (``report.html``, static) takes every number it shows from the CSV files the steps
 wrote, and ``run.json`` records the command, versions, seed, budgets and each step's time.
@@ -39,10 +41,12 @@ __all__ = ["run_demo", "BUDGETS"]
 BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
              "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
-             "verify_speeds": "0,5,10,15,20,25,30,35,40,45"},
+             "verify_speeds": "0,5,10,15,20,25,30,35,40,45", "refine_budget": 60,
+             "refine_rounds": 8},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
               "speeds": "0:45:3", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
-              "verify_speeds": "0,15,35"},
+              "verify_speeds": "0,15,35", "refine_budget": 12,
+              "refine_rounds": 4},
 }
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
 FINAL_SPEED = 35.0
@@ -87,6 +91,11 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
                                  "--model", str(m / "piml-b"), "--model", str(m / "ann"),
                                  "--speed", b["verify_speeds"], "--out", str(out / "verify.csv"),
                                  "-o", str(out / "verify.png"), "--quiet"]))
+    steps.append(Step("refine", ["refine", "--model", str(m / "piml-a"), "--data", "trim",
+                                 "--speed", b["verify_speeds"], "--budget",
+                                 str(b["refine_budget"]), "--max-rounds",
+                                 str(b["refine_rounds"]), "--out",
+                                 str(out / "refine"), "--quiet"]))
     steps.append(Step("corridor", ["corridor", "--model", str(m / "piml-a"), "--speeds",
                                    b["speeds"], "--tilts", b["tilts"], "--workers", workers,
                                    "-o", str(out / "corridor.png")]))
@@ -293,6 +302,25 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
         return (_img(out, out / "verify.png", "trims verified on the reference model")
                 + f"<p>{summary}.</p>" + table)
 
+    def refine_():
+        before = {r["speed_mps"]: r for r in _read_csv(out / "verify.csv")
+                  if r["model"] == "piml-a"}
+        after = _read_csv(out / "refine" / "verify.csv")
+        info = json.loads((out / "refine" / "refine.json").read_text(encoding="utf-8"))
+        rows = []
+        for r in after:
+            b0 = before.get(r["speed_mps"], {})
+            rows.append([_fmt(r["speed_mps"]), html.escape(b0.get("verdict", "-")),
+                         _fmt(b0.get("worst_residual", "nan"), 3),
+                         _fmt(b0.get("power_error", "nan"), 3), html.escape(r["verdict"]),
+                         _fmt(r["worst_residual"], 3), _fmt(r["power_error"], 3),
+                         _fmt(r["power_oracle_W"]), html.escape(r["message"])])
+        table = _table("refine", ["speed [m/s]", "before", "worst residual", "power error",
+                                  "after refine", "worst residual", "power error",
+                                  "power on the reference [W]", "note"], rows)
+        return (f"<p>{html.escape(info.get('message', ''))}</p>" + table
+                + _img(out, out / "refine" / "refine.png", "refine rounds"))
+
     def corridor_():
         rows = _read_csv(out / "corridor.csv")
         tilts = sorted({float(r["tilt_deg"]) for r in rows})
@@ -342,6 +370,12 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "the weight (pitch: of W c), and the power the model predicted against the reference "
          "model's. A trim holds when every residual is within 0.02 and the power within 5 %; an "
          "optimum that does not hold is a wrong answer, however good the RMSE above."),
+        ("Refined where the trims are", ("refine",), refine_,
+         f"PIML-A refined with at most {b['refine_budget']} reference-model rows, asked at its "
+         "trims round by round (vtol-aero refine: a local correction fitted to the reference "
+         "at the optimiser's points, the trust-region model management of Alexandrov et al. "
+         "1998), then its trims verified again, re-solved from scratch. Tolerances: 1 % of W "
+         "(and W c), power within 3 %; before: the verify step's numbers for the same speeds."),
         ("Transition corridor", ("corridor",), corridor_,
          f"PIML-A, speeds {b['speeds']} m/s by tilts {b['tilts']} deg: where trimmed level "
          "flight exists, with its power, and which limit closes each other cell."),

@@ -16,10 +16,11 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = ["OutputError", "check_outputs", "write_text", "save_figure", "replace_folder",
-           "staging_folder"]
+           "staging_folder", "staged"]
 
 
 class OutputError(ValueError):
@@ -108,3 +109,17 @@ def replace_folder(staging, final) -> Path:
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+@contextmanager
+def staged(final):
+    """``with staged(folder) as tmp:`` write everything into ``tmp`` (a new folder beside
+    ``folder``); it replaces ``folder`` when the block ends, and is removed if the block fails."""
+    final = Path(final)
+    staging = staging_folder(final)
+    try:
+        yield staging
+        replace_folder(staging, final)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)

@@ -18,7 +18,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import shutil
 import time
 import zipfile
 from dataclasses import asdict, dataclass, field
@@ -32,7 +31,7 @@ import optax
 
 from .aircraft import load_aircraft
 from .data import Dataset, ModelFileError
-from .files import check_outputs, replace_folder, staging_folder
+from .files import check_outputs, staged
 from .model import LowFidelityModel, require_float64
 from .paper import PAPER_INPUTS, paper_operating_point
 from .surrogates import (
@@ -322,6 +321,10 @@ class Ensemble:
         self.members = members
         self._f = [jax.jit(jax.vmap(m)) for m in members]
 
+    def __call__(self, x):
+        """The members' mean at one input (8,): a pure JAX function, like a surrogate."""
+        return sum(m(x) for m in self.members) / len(self.members)
+
     def predict(self, x):
         p = np.stack([np.asarray(f(jnp.asarray(x, dtype=float))) for f in self._f])
         return p.mean(axis=0), p.std(axis=0, ddof=1) if len(self.members) > 1 else 0 * p[0]
@@ -485,8 +488,7 @@ def save_model(sur, folder: str | Path, history=None, extra: dict | None = None,
     folder = Path(folder)
     check_outputs([folder], force=overwrite, flag="--force (API: overwrite=True)", folders=True)
     members = list(sur) if isinstance(sur, (list, tuple)) else None
-    staging = staging_folder(folder)
-    try:
+    with staged(folder) as staging:
         if members is None:
             _write_model(sur, staging, history, extra, aircraft)
         else:
@@ -500,10 +502,6 @@ def save_model(sur, folder: str | Path, history=None, extra: dict | None = None,
                    "members": {n: json.loads((staging / n / "model.json").read_text(
                        encoding="utf-8"))["sha256"] for n in names}}
             (staging / "ensemble.json").write_text(json.dumps(ens, indent=1), encoding="utf-8")
-        replace_folder(staging, folder)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
     return folder
 
 
@@ -619,8 +617,19 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
 
 def load_any(folder: str | Path, aircraft=None):
     """A folder written by :func:`save_model`: one surrogate, or an :class:`Ensemble` of the
-    members its ``ensemble.json`` names (each checked against the hash recorded there)."""
+    members its ``ensemble.json`` names (each checked against the hash recorded there); or one
+    written by ``vtol-aero refine``: a :class:`vtol_aero.discrepancy.Refined` model."""
     folder = Path(folder)
+    from .discrepancy import Refined, is_refined, load_refined
+
+    if is_refined(folder):  # written by 'vtol-aero refine'
+        meta, disc = load_refined(folder)
+        base = load_any(folder / "base", aircraft)
+        outputs = tuple((base.members[0] if isinstance(base, Ensemble) else base).output_names)
+        if list(outputs) != list(meta["outputs"]):
+            raise ModelFileError(f"{folder}: refined.json's outputs {meta['outputs']} are not the "
+                                 f"base model's {list(outputs)}. Fix: rerun 'vtol-aero refine'.")
+        return Refined(base, disc, outputs)
     if not is_ensemble(folder):
         if any(folder.glob("member-*")) and not (folder / "model.json").exists():
             raise ModelFileError(f"{folder}: member-* folders without ensemble.json (not written "

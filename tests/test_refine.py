@@ -1,0 +1,271 @@
+"""trim.refine and the discrepancy it fits.
+
+The loop is tested on an analytic point-mass aircraft (wing lift and drag, two tilting rotors and
+four lifting rotors, momentum-free thrust ~ rpm^2 and power ~ rpm^3): cheap to compile, trimmable
+at every speed in the box. The "oracle" is the same algebra with other coefficients (lift slope,
+zero-lift angle, drag, pitching moment and power changed by 8-20 %), so the base model's trims
+fail on it by several per cent of the weight, and every claim the loop makes is checked here by
+re-trimming the refined model from scratch and re-evaluating on the oracle with
+:func:`trim.verify.verify_trims`, code the loop does not use to decide.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import trim
+from trim.refine import CHECKPOINT, load_checkpoint, refine
+from trim.verify import verify_trims
+from vtol_aero.aircraft import load_aircraft
+from vtol_aero.discrepancy import fit_discrepancy
+from vtol_aero.oracle import OracleResult
+
+OUT = ("CL", "CD", "Cm", "power")
+BOX = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (4000.0, 10000.0),
+       "rpm_port": (4000.0, 10000.0), "tilt_star_deg": (0.0, 110.0),
+       "tilt_port_deg": (0.0, 110.0), "elevator_deg": (-15.0, 15.0),
+       "rpm_hover": (0.0, 6000.0)}
+BASE = dict(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0)
+TRUTH = dict(slope=4.0, a0=0.04, cd0=0.036, cm0=0.024, power=1.08)
+SPEEDS = [0.0, 15.0, 30.0, 45.0]
+
+
+def toy(slope, a0, cd0, cm0, power):
+    """Outputs (CL, CD, Cm on q_ref = 551.25 Pa, S = 0.9 m^2, c = 0.3 m; power [W])."""
+    qs_ref = 0.5 * 1.225 * 30.0**2 * 0.9
+
+    def f(x):
+        v, a = x[0], jnp.deg2rad(x[1])
+        n_t, tau = 0.5 * (x[2] + x[3]) / 1000, jnp.deg2rad(0.5 * (x[4] + x[5]))
+        d, n_h = jnp.deg2rad(x[6]), x[7] / 1000
+        qs = 0.5 * 1.225 * v**2 * 0.9
+        t, h = 2 * 1.2 * n_t**2, 4 * 1.5 * n_h**2  # [N]
+        clw = slope * (a + a0)
+        lift = qs * clw + t * jnp.sin(a + tau) + h * jnp.cos(a)
+        drag = qs * (cd0 + 0.05 * clw**2) - t * jnp.cos(a + tau) + h * jnp.sin(a)
+        cm = qs * (cm0 - 0.6 * a + 1.2 * d) / qs_ref
+        p = power * 5.0 * (2 * n_t**3 + 4 * n_h**3)
+        return jnp.stack([lift / qs_ref, drag / qs_ref, cm, p])
+
+    return f
+
+
+class ToyOracle:
+    name = "toy truth"
+    output_names = OUT
+
+    def __init__(self, fail_if=None):
+        self.f = jax.jit(jax.vmap(toy(**TRUTH)))
+        self.calls = 0
+        self.rows = 0
+        self.fail_if = fail_if  # rows (m, 8) -> bool (m,): answered "not_converged"
+
+    def __call__(self, x):
+        self.calls += 1
+        self.rows += len(x)
+        y = np.array(self.f(jnp.asarray(x)))
+        st = np.array(["ok"] * len(x), dtype=object)
+        if self.fail_if is not None:
+            bad = self.fail_if(x)
+            st[bad] = "not_converged"
+            y[bad] = np.nan
+        return OracleResult(np.asarray(x), y, OUT, st.astype(str), f"{len(x)} rows", 0.0, "toy")
+
+
+@pytest.fixture(scope="module")
+def aircraft():
+    return load_aircraft("default")
+
+
+def base_model(ac):
+    return trim.TrimModel("toy", toy(**BASE), OUT, dict(BOX), ac)
+
+
+def _check(model, oracle, tol=0.01, power_tol=0.03):
+    results = [trim.solve_trim(model, v) for v in SPEEDS]
+    return verify_trims(model, results, oracle, tol, power_tol)
+
+
+def test_refine_makes_every_trim_hold_on_the_oracle(aircraft, tmp_path):
+    before = _check(base_model(aircraft), ToyOracle())
+    assert not before.holds  # the base model is wrong by several per cent on the oracle
+    assert max(p.worst for p in before.points if math.isfinite(p.worst)) > 0.03
+    oracle = ToyOracle()
+    res = refine(base_model(aircraft), oracle, SPEEDS, budget=30, folder=tmp_path,
+                 progress=False, say=None)
+    assert res.status == "converged", res.message
+    assert len(res.row_round) <= 30 and oracle.rows == len(res.row_round)
+    # re-trimmed from scratch and re-evaluated on the oracle: every trim holds
+    after = _check(res.model, ToyOracle())
+    assert after.holds, after.table()
+    assert all(p.worst <= 0.01 and abs(p.power_error) <= 0.03 for p in after.points)
+    # and they are the trims the loop reported
+    for p, q in zip(after.points, res.verification.points):
+        np.testing.assert_allclose(p.inputs, q.inputs, atol=1e-6)
+    # the checkpoint holds every row the oracle answered, in order
+    x, names, y, st, rd = load_checkpoint(tmp_path)
+    np.testing.assert_array_equal(x, res.rows.inputs)
+    assert list(rd) == list(res.row_round)
+
+
+def test_resume_asks_the_oracle_for_nothing_it_already_answered(aircraft, tmp_path):
+    class Interrupt(ToyOracle):
+        def __call__(self, x):
+            if self.calls == 2:
+                raise KeyboardInterrupt
+            return super().__call__(x)
+
+    first = Interrupt()
+    with pytest.raises(KeyboardInterrupt):
+        refine(base_model(aircraft), first, SPEEDS, budget=30, folder=tmp_path,
+               progress=False, say=None)
+    asked = len(load_checkpoint(tmp_path)[0])
+    assert asked == first.rows > 0
+    second = ToyOracle()
+    res = refine(base_model(aircraft), second, SPEEDS, budget=30, folder=tmp_path, resume=True,
+                 progress=False, say=None)
+    full = ToyOracle()
+    ref = refine(base_model(aircraft), full, SPEEDS, budget=30, progress=False, say=None)
+    assert res.status == ref.status == "converged"
+    assert second.rows == full.rows - asked  # only the rows that had not come back
+    np.testing.assert_array_equal(res.rows.inputs, ref.rows.inputs)
+    assert (tmp_path / CHECKPOINT).is_file()
+
+
+def test_oracle_failures_and_budget_end_with_a_status(aircraft):
+    # the oracle cannot answer at 30 m/s: that speed is given up by name, the rest hold
+    res = refine(base_model(aircraft), ToyOracle(lambda x: np.abs(x[:, 0] - 30.0) < 1e-9),
+                 SPEEDS, budget=40, progress=False, say=None)
+    assert res.status == "incomplete", res.message
+    state = {t.speed: t.state for t in res.tracks}
+    assert state[30.0] == "oracle failed" and "30" in res.message
+    assert all(state[v] == "holds" for v in (0.0, 15.0, 45.0))
+    # a budget of one round: the loop stops there and says so
+    res = refine(base_model(aircraft), ToyOracle(), SPEEDS, budget=4, progress=False, say=None)
+    assert res.status == "budget spent" and len(res.row_round) == 4
+    assert "budget" in res.message
+
+
+def test_discrepancy_interpolates_its_rows_and_is_zero_beyond_its_speed_support():
+    rng = np.random.default_rng(3)
+    lo = np.array([v[0] for v in BOX.values()])
+    width = np.array([v[1] - v[0] for v in BOX.values()])
+    x = lo + rng.uniform(size=(12, 8)) * width
+    x[:, 0] = np.repeat([10.0, 20.0, 30.0], 4)
+    r = rng.normal(size=(12, 2))
+    disc, rec = fit_discrepancy(x, r, lo, width, np.array([1.0, 2.0]), speed_support=4.0)
+    got = np.asarray(jax.vmap(disc)(jnp.asarray(x)))
+    np.testing.assert_allclose(got, r, atol=1e-6)  # exact at its rows (interpolation)
+    far = x.copy()
+    far[:, 0] += 5.0  # beyond the Wendland support of 4 m/s: exactly nothing
+    assert np.all(np.asarray(jax.vmap(disc)(jnp.asarray(far[:8]))) == 0.0)
+    assert [g["rows"] for g in rec["groups"]] == [4, 4, 4]
+    # gradients are finite and match central differences (incl. on a row, where |dv| = 0)
+    g = np.asarray(jax.jacfwd(disc)(jnp.asarray(x[0])))
+    h = 1e-4 * width
+    for j in range(8):
+        e = np.zeros(8)
+        e[j] = h[j]
+        fd = (np.asarray(disc(jnp.asarray(x[0] + e))) - np.asarray(disc(jnp.asarray(x[0] - e))))
+        np.testing.assert_allclose(g[:, j] * 2 * h[j], fd, rtol=1e-4, atol=1e-8)
+
+
+def test_a_refined_model_is_ordinary_files_that_load_and_are_checked(tmp_path):
+    from vtol_aero.data import ModelFileError
+    from vtol_aero.discrepancy import Refined, load_refined, save_refined
+    from vtol_aero.files import OutputError
+    from vtol_aero.surrogates import SurrogateConfig
+    from vtol_aero.training import TrainConfig, load_any, save_model, train
+
+    rng = np.random.default_rng(0)
+    lo = np.array([v[0] for v in BOX.values()])
+    width = np.array([v[1] - v[0] for v in BOX.values()])
+    x = lo + rng.uniform(size=(40, 8)) * width
+    outputs = ("CL", "CD", "Cm", "power")
+    y = rng.normal(size=(40, 4))
+    sur, hist = train(SurrogateConfig(kind="ann", outputs=outputs, width=8, depth=1), x, y,
+                      progress=False, tc=TrainConfig(steps=3))
+    base = save_model(sur, tmp_path / "base", hist, extra={"trusted_box": BOX})
+    r = rng.normal(size=(6, 4))
+    disc, _ = fit_discrepancy(x[:6], r, lo, width, np.ones(4))
+    folder = save_refined(tmp_path / "ref", base, disc, outputs)
+    with pytest.raises(OutputError, match="exists"):
+        save_refined(folder, base, disc, outputs)
+    back = load_any(folder)
+    assert isinstance(back, Refined) and back.output_names == outputs
+    base_y = np.asarray(jax.vmap(sur)(jnp.asarray(x[:6])))
+    np.testing.assert_allclose(np.asarray(jax.vmap(back)(jnp.asarray(x[:6]))), base_y + r,
+                               atol=1e-6)
+    tm = trim.TrimModel.load(folder)
+    assert tm.box == {k: tuple(v) for k, v in BOX.items()}
+    np.testing.assert_allclose(list(tm.evaluate(x[0]).values()), base_y[0] + r[0], atol=1e-6)
+    # every part is covered by a hash
+    meta = (folder / "refined.json").read_text()
+    (folder / "refined.json").write_text(meta.replace('"rows": 6', '"rows": 5'))
+    with pytest.raises(ModelFileError, match="sha256"):
+        load_refined(folder)
+    (folder / "refined.json").write_text(meta)
+    raw = (folder / "discrepancy.npz").read_bytes()
+    (folder / "discrepancy.npz").write_bytes(raw[:-10])
+    with pytest.raises(ModelFileError, match="hash"):
+        load_refined(folder)
+    (folder / "discrepancy.npz").write_bytes(raw)
+    (folder / "base" / "model.json").write_text("{}")
+    with pytest.raises(ModelFileError, match="base model"):
+        load_refined(folder)
+
+
+@pytest.mark.slow
+def test_refine_command_writes_files_every_command_reads_and_resumes(tmp_path, capsys):
+    import json
+    import subprocess
+    import sys
+
+    from vtol_aero.cli import main
+    from vtol_aero.data import load_dataset
+
+    base = tmp_path / "lowfi"
+    assert main(["train", "--model", "lowfi", "--data", "trim", "--out", str(base),
+                 "--quiet"]) == 0
+    out = tmp_path / "r"
+    argv = ["refine", "--model", str(base), "--data", "trim", "--speed", "30", "--budget", "3",
+            "--max-rounds", "3", "--out", str(out), "--json", "--quiet"]
+
+    def refine_cli(*extra):
+        # its own process: each round compiles the corrected model (about 1000 memory maps
+        # for the low-fidelity model), and the test process must stay below vm.max_map_count
+        p = subprocess.run([sys.executable, "-m", "vtol_aero.cli", *argv, *extra],
+                           capture_output=True, text=True, timeout=900)
+        return p.returncode, p.stdout, p.stderr
+
+    code, stdout, _ = refine_cli()
+    first = json.loads(stdout)
+    assert code == (0 if first["status"] == "converged" else 1)
+    assert 1 <= first["oracle_rows"] <= 3
+    for f in ("model/refined.json", "data.csv", "verify.csv", "refine.png", "refine.json",
+              "oracle_rows.csv"):
+        assert (out / f).is_file(), f
+    ds = load_dataset(out / "data.csv")
+    assert len(ds) == len(load_dataset("trim")) + first["oracle_rows"]
+    assert np.sum(ds.extra["refine_round"] >= 0) == first["oracle_rows"]
+    # the refined model is an ordinary model folder: verify re-trims it and gets the same answer
+    assert main(["verify", "--model", str(out / "model"), "--speed", "30", "--tol", "0.01",
+                 "--power-tol", "0.03", "--json", "--quiet"]) in (0, 1)
+    again = json.loads(capsys.readouterr().out)["points"][0]
+    mine = first["verification"]["points"][0]
+    if mine["verdict"] == "holds":
+        assert again["verdict"] == "holds"
+        assert again["worst_residual"] == pytest.approx(mine["worst_residual"], abs=1e-6)
+    # an existing result is refused; --resume replays it from the checkpoint, no oracle row
+    code, _, err = refine_cli()
+    assert code == 2 and "exists" in err
+    code, stdout, _ = refine_cli("--resume")
+    resumed = json.loads(stdout)
+    assert resumed["oracle_rows"] == first["oracle_rows"]
+    assert sum(r["reused"] for r in resumed["rounds"]) == first["oracle_rows"]
+    assert sum(r["oracle_time_s"] for r in resumed["rounds"]) == 0.0

@@ -1,0 +1,666 @@
+"""Spend the expensive samples where the optimiser looks: trust-region model management of a
+surrogate against its data's source.
+
+Each round of :func:`refine`
+
+1. trims the current model at every requested speed that is still open, as a user would
+   (:func:`~trim.problems.solve_trim`: every start, the least power);
+2. asks the oracle, in one batch, at those trims (where the model finds none: at its closest
+   point, so an "infeasible" claim is checked too; where the oracle already failed to answer
+   at that very state: at two points on the way there from the speed's last answered state,
+   closer to it each time they go unanswered too, so answers nearby can move the model's trim),
+   and at ``around`` points per speed drawn
+   inside its trust region (a box of half-width ``radius`` box-widths about the trim, over the
+   five trim controls), which tell the correction how the error changes nearby;
+3. scores each trim by ``max(worst residual / tol, |power error| / power_tol)`` on the oracle:
+   at most 1 and the speed *holds* (its verifying row is kept out of the correction, so the
+   verified trim stays the model's trim). The trust region grows where the model predicted the
+   oracle's residuals and power within the tolerances and shrinks where it missed them by more
+   than four times;
+4. fits the discrepancy (:mod:`vtol_aero.discrepancy`: oracle minus base at every usable refine
+   row but the verifying ones) and re-solves the speeds that hold: one whose trim moved by more
+   than ``MOVED`` box-widths from its verified point (or that another start now beats) is open
+   again.
+
+A speed where the model finds no trim is *infeasible* once the oracle, at the model's closest
+point, agrees with the model's residuals and power there within the tolerances: both say no
+trim. A state where the oracle cannot give an answer (not converged) is not asked again; after
+``MAX_ORACLE_FAILURES`` rounds without an answer at the model's trim a speed is given up as
+``oracle failed``, named. The loop stops
+when every speed holds or is infeasible on both (``converged``), when every speed is settled but
+some could not be checked (``incomplete``: the oracle gave no answer, or the speed lies outside
+the box), when the budget of oracle rows is spent (``budget spent``), or after ``max_rounds``
+(``stalled``); it never raises for a failed solve or oracle row
+(the result says what failed).
+
+With ``folder`` every oracle batch is checkpointed there (``oracle_rows.csv``) as it returns;
+``resume=True`` replays the loop, which is deterministic, and takes each row it asks for from
+the checkpoint, so a crash or Ctrl-C costs no oracle evaluation that had come back.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from vtol_aero.data import UNITS, DataError, Dataset
+from vtol_aero.discrepancy import Refined, fit_discrepancy
+from vtol_aero.files import save_figure, write_text
+from vtol_aero.oracle import OracleResult
+from vtol_aero.paper import PAPER_INPUTS
+
+from .model import TrimModel
+from .problems import TrimResult, mass_properties, solve_trim, trim_residuals
+from .verify import PointCheck, Verification, _short
+
+__all__ = ["refine", "RefineResult", "RoundSummary", "SpeedTrack", "load_checkpoint",
+           "write_result", "plot_refine", "CHECKPOINT"]
+
+CHECKPOINT = "oracle_rows.csv"
+MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
+RADIUS = (0.01, 0.1, 0.5)  # trust-region half-width: smallest, initial, largest [box widths]
+MAX_ORACLE_FAILURES = 3  # per speed, before it is given up as "oracle failed"
+MAPS_PER_ROUND = 3000  # memory maps a round may compile into (PIML-A: about 1100), with margin
+_SYM_IDX = {"alpha_deg": 1, "rpm_tilt": 2, "tilt_deg": 4, "elevator_deg": 6, "rpm_hover": 7}
+
+
+@dataclass
+class SpeedTrack:
+    """Where one speed stands."""
+
+    speed: float
+    state: str = "open"  # open, holds, infeasible, outside, oracle failed
+    centre: np.ndarray | None = None  # (8,) the last point evaluated for it
+    radius: float = RADIUS[1]
+    verified: int | None = None  # index of the row that verified it
+    failures: int = 0
+    history: list = field(default_factory=list)  # (round, worst residual, power error, kind)
+    result: TrimResult | None = None
+    message: str = ""
+
+
+@dataclass
+class RoundSummary:
+    round: int
+    rows: int  # oracle rows asked for in this round
+    total_rows: int
+    settled: int
+    open: int
+    worst_residual: float  # over this round's trims, on the oracle
+    worst_power_error: float
+    radius: float  # median trust-region half-width of the open speeds
+    length: float  # the discrepancy's length after the round
+    time_s: float
+    oracle_time_s: float
+    reused: int = 0  # rows taken from the checkpoint instead of the oracle
+
+    def line(self) -> str:
+        f = lambda v, p: f"{100 * v:.{p}f} %" if math.isfinite(v) else "-"  # noqa: E731
+        return (f"round {self.round}: {self.rows} oracle rows ({self.total_rows} in all"
+                + (f", {self.reused} from the checkpoint" if self.reused else "")
+                + f"); settled {self.settled}, open {self.open}; worst residual "
+                f"{f(self.worst_residual, 2)}, worst power error {f(self.worst_power_error, 1)}; "
+                f"trust region {self.radius:.3g}; {self.time_s:.1f} s")
+
+    def to_dict(self) -> dict:
+        return {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                for k, v in self.__dict__.items()}
+
+
+@dataclass
+class RefineResult:
+    status: str  # converged, incomplete (oracle failed / outside the box), budget spent, stalled,
+    # stopped (the process is running out of memory maps for compiled code)
+    message: str
+    model: TrimModel  # base + discrepancy (the base itself when no row was usable)
+    trims: list[TrimResult]
+    verification: Verification
+    rounds: list[RoundSummary]
+    tracks: list[SpeedTrack]
+    rows: OracleResult  # every oracle row of the loop, in order
+    row_round: np.ndarray  # (n,) the round that asked for each row
+    dataset: Dataset | None  # the input dataset with the usable refine rows appended
+    discrepancy_record: dict = field(default_factory=dict)
+
+    @property
+    def settled(self) -> bool:
+        return self.status == "converged"
+
+    def to_json(self) -> str:
+        return json.dumps({"status": self.status, "message": self.message,
+                           "oracle_rows": len(self.row_round),
+                           "rounds": [r.to_dict() for r in self.rounds],
+                           "speeds": [{"speed": t.speed, "state": t.state, "message": t.message,
+                                       "trust_radius": t.radius,
+                                       "history": [{"round": h[0], "worst_residual": _num(h[1]),
+                                                    "power_error": _num(h[2]), "kind": h[3]}
+                                                   for h in t.history]} for t in self.tracks],
+                           "discrepancy": self.discrepancy_record,
+                           "verification": json.loads(self.verification.to_json())}, indent=2)
+
+
+def _num(v):
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+# ------------------------------------------------------------------------------ checkpoint
+def _rows_csv(x, names, y, status, rounds) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([f"{k} [{UNITS[k]}]" for k in PAPER_INPUTS] + [f"{k} [{UNITS[k]}]" for k in names]
+               + ["status", "refine_round"])
+    for i in range(len(x)):
+        w.writerow([repr(float(v)) for v in x[i]] + [repr(float(v)) for v in y[i]]
+                   + [status[i], int(rounds[i])])
+    return "# vtol-aero refine checkpoint: every oracle row, in the order asked\n" + buf.getvalue()
+
+
+def load_checkpoint(folder) -> tuple[np.ndarray, tuple, np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of a refine checkpoint: inputs, output names, outputs, status, round."""
+    p = Path(folder) / CHECKPOINT
+    if not p.is_file():
+        raise DataError(f"{p}: no checkpoint to resume from. Fix: run without --resume, or give "
+                        "the folder of an interrupted 'vtol-aero refine'.")
+    lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if not ln.startswith("#")]
+    rows = list(csv.reader(lines))
+    try:
+        head = [c.split("[")[0].strip() for c in rows[0]]
+        if head[:8] != list(PAPER_INPUTS) or head[-2:] != ["status", "refine_round"]:
+            raise ValueError("columns")
+        names = tuple(head[8:-2])
+        body = rows[1:]
+        x = np.array([[float(v) for v in r[:8]] for r in body]).reshape(-1, 8)
+        y = np.array([[float(v) for v in r[8:-2]] for r in body]).reshape(-1, len(names))
+        st = np.array([r[-2] for r in body], dtype=object)
+        rd = np.array([int(r[-1]) for r in body], dtype=int)
+    except (ValueError, IndexError):
+        raise DataError(f"{p}: not a refine checkpoint (damaged or edited). Fix: start again "
+                        "with --force, or restore the file.") from None
+    return x, names, y, st, rd
+
+
+# ------------------------------------------------------------------------------ the loop
+class _Rows:
+    """Every oracle row of the loop, and the checkpoint they are written to."""
+
+    def __init__(self, names, folder, previous):
+        self.names = tuple(names)
+        self.x = np.zeros((0, 8))
+        self.y = np.zeros((0, len(self.names)))
+        self.status = np.zeros(0, dtype=object)
+        self.round = np.zeros(0, dtype=int)
+        self.folder = Path(folder) if folder else None
+        self.previous = previous  # checkpoint rows of an interrupted run (resume)
+        self.reused = 0
+
+    def find(self, p) -> int | None:
+        """The index of an earlier row at the inputs ``p`` (to 1e-9), if any."""
+        hit = np.flatnonzero(np.all(np.abs(self.x - p) <= 1e-9 * (1 + np.abs(p)), axis=1))
+        return int(hit[0]) if hit.size else None
+
+    def ask(self, oracle, pts, rnd) -> tuple[np.ndarray, float, str]:
+        """Indices of the rows for points ``pts`` (a point asked before is not asked again; a new
+        one is taken from the checkpoint when resuming, else from one call of the oracle), the
+        oracle's time and message."""
+        pts = np.atleast_2d(pts)
+        idx = np.full(len(pts), -1)
+        new = []
+        for i, p in enumerate(pts):
+            j = self.find(p)
+            if j is None:
+                j = next((len(self.x) + k for k, q in enumerate(new)
+                          if np.all(np.abs(q - p) <= 1e-9 * (1 + np.abs(p)))), None)
+            if j is None:
+                j = len(self.x) + len(new)
+                new.append(p)
+            idx[i] = j
+        if not new:
+            return idx, 0.0, ""
+        new = np.array(new)
+        y = np.full((len(new), len(self.names)), np.nan)
+        st = np.array(["missing"] * len(new), dtype=object)
+        todo = list(range(len(new)))
+        if self.previous is not None:
+            px, pnames, py, pst, _ = self.previous
+            todo = []
+            for i, p in enumerate(new):
+                hit = np.flatnonzero(np.all(np.abs(px - p) <= 1e-9 * (1 + np.abs(p)), axis=1))
+                if hit.size:
+                    for k, n in enumerate(self.names):
+                        if n in pnames:
+                            y[i, k] = py[hit[0], pnames.index(n)]
+                    st[i] = pst[hit[0]]
+                    if st[i] == "ok" and not np.all(np.isfinite(y[i])):
+                        st[i] = "missing"  # the checkpoint lacks an output this model needs
+                    self.reused += 1
+                else:
+                    todo.append(i)
+        t, msg = 0.0, ""
+        if todo:
+            res = oracle(new[todo])
+            t, msg = res.time_s, res.message
+            for j, i in enumerate(todo):
+                st[i] = res.status[j]
+                for k, n in enumerate(self.names):
+                    if n in res.output_names:
+                        y[i, k] = res.outputs[j, res.output_names.index(n)]
+                if st[i] == "ok" and not np.all(np.isfinite(y[i])):
+                    st[i] = "missing"  # the oracle does not give every output the model needs
+        self.x = np.concatenate([self.x, new])
+        self.y = np.concatenate([self.y, y])
+        self.status = np.concatenate([self.status, st])
+        self.round = np.concatenate([self.round, np.full(len(new), rnd)])
+        if self.folder is not None:
+            write_text(self.folder / CHECKPOINT,
+                       _rows_csv(self.x, self.names, self.y, self.status, self.round))
+        return idx, t, msg
+
+    def result(self, source) -> OracleResult:
+        return OracleResult(self.x, self.y, self.names, self.status.astype(str), "", 0.0, source)
+
+
+def _x0(x8) -> dict:
+    return {n: float(x8[i]) for n, i in _SYM_IDX.items()}
+
+
+def _around(model: TrimModel, x, radius, k, rng) -> np.ndarray:
+    """``k`` points about ``x`` inside its trust region (the five symmetric trim controls moved
+    by up to ``radius`` box-widths), clipped to the box."""
+    lo, hi = model.lo, model.hi
+    out = np.repeat(np.asarray(x, dtype=float)[None, :], k, axis=0)
+    for n, i in _SYM_IDX.items():
+        step = rng.uniform(-radius, radius, k) * (hi[i] - lo[i])
+        cols = [i] + ([i + 1] if n in ("rpm_tilt", "tilt_deg") else [])  # star and port
+        for c in cols:
+            out[:, c] = np.clip(x[i] + step, lo[c], hi[c])
+    return out
+
+
+def _alternatives(model: TrimModel, speed: float, r: TrimResult) -> list:
+    """Other trims of the model at ``speed`` worth one oracle row each: the other starts' local
+    optima, and the wing-borne trim (tilt and hover-rotor RPM at their lowest)."""
+    out = [np.asarray(x) for x, _ in r.alternatives]
+    lo = model.lo
+    if speed > 0 and (lo[4] < model.hi[4] or lo[7] < model.hi[7]):
+        w = solve_trim(model, speed, fixed={"tilt_deg": max(lo[4], lo[5]), "rpm_hover": lo[7]})
+        if w.ok:
+            out.append(w.inputs)
+    keep = []
+    for x in out:
+        if all(_distance(model, x, y) > 1e-3 for y in [r.inputs] + keep):
+            keep.append(x)
+    return keep
+
+
+def _maps_left() -> int | None:
+    """Memory maps this process may still open (Linux; None elsewhere): JAX's compiled code
+    lives in them, and running out ends the process inside LLVM."""
+    try:
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        with open("/proc/self/maps", "rb") as fh:
+            used = sum(1 for _ in fh)
+    except (OSError, ValueError):
+        return None
+    return limit - used
+
+
+def _distance(model: TrimModel, a, b) -> float:
+    w = np.where(model.hi > model.lo, model.hi - model.lo, 1.0)
+    return float(np.max(np.abs((np.asarray(a) - np.asarray(b)) / w)))
+
+
+def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, budget: int = 40,
+           tol: float = 0.01, power_tol: float = 0.03, max_rounds: int = 12, around: int = 0,
+           explore: bool = True,
+           folder=None, resume: bool = False, length: float | None = None,
+           speed_support: float | None = None, progress: bool = True,
+           say=print) -> RefineResult:
+    """Refine ``model`` (a :class:`~trim.model.TrimModel`) against ``oracle`` until its trims at
+    ``speeds`` [m/s] hold within ``tol`` (of W, and of W c for the pitching moment) and
+    ``power_tol`` (relative shaft power), or ``budget`` oracle rows are spent.
+
+    ``dataset`` (the model's training data) gives the outputs' scales and receives the usable
+    refine rows (split ``train``, column ``refine_round``). ``length`` fixes the discrepancy's
+    length (fraction of the box; default: leave-one-out); ``speed_support`` [m/s] how far along
+    speed a refine row reaches (default: 0.9 x the smallest spacing of ``speeds``, so a row at one
+    speed cannot move another speed's trim; a tenth of the speed range for a single speed).
+    ``around`` extra points per open speed and round are drawn inside its trust region.
+    ``explore`` (round 0) also asks at the model's other local trims (the other starts' optima)
+    and at its wing-borne trim (tilt and hover-rotor RPM at their lowest), where the truth's
+    least-power trim may lie although the model's is elsewhere.
+    ``say`` gets the one-line summary of each round (``None``: silent)."""
+    from tqdm.auto import tqdm
+
+    speeds = [float(v) for v in speeds]
+    if not speeds:
+        raise ValueError("refine: no speeds given. Fix: give at least one, e.g. speeds=[10, 30].")
+    if budget < 1:
+        raise ValueError(f"refine: budget {budget}; expected at least 1 oracle row.")
+    if not (tol > 0 and power_tol > 0 and max_rounds >= 1):
+        raise ValueError(f"refine: tol {tol}, power_tol {power_tol}, max_rounds {max_rounds}; "
+                         "expected fractions > 0 and at least one round.")
+    names = tuple(model.outputs)
+    previous = load_checkpoint(folder) if resume else None
+    rows = _Rows(names, folder, previous)
+    base_fun = model.fun
+    base_batch = jax.jit(jax.vmap(lambda x: base_fun(x)))
+    mp = mass_properties(model.aircraft)
+    if dataset is not None and len(dataset.usable):
+        ok = dataset.usable
+        y_scale = np.array([ok.columns([n]).std() if n in ok.output_names else 1.0
+                            for n in names])
+    else:
+        y_scale = np.ones(len(names))
+    lo, hi = model.lo, model.hi
+    width = np.where(hi > lo, hi - lo, 1.0)
+    tracks = [SpeedTrack(v) for v in speeds]
+    gaps = np.diff(np.unique(speeds))
+    support = speed_support or (0.9 * float(gaps.min()) if gaps.size else 0.1 * width[0])
+    current = model
+    rounds: list[RoundSummary] = []
+    record: dict = {}
+    status, message = "stalled", ""
+
+    def fit():
+        """Discrepancy on every usable row but the verifying ones; the model it gives."""
+        nonlocal record
+        keep = {t.verified for t in tracks if t.state == "holds" and t.verified is not None}
+        use = [i for i in range(len(rows.x)) if rows.status[i] == "ok" and i not in keep]
+        if not use:
+            record = {"rows": 0}
+            return model, ()
+        xs = rows.x[use]
+        resid = rows.y[use] - np.asarray(base_batch(xs))
+        disc, record = fit_discrepancy(xs, resid, lo, width, y_scale, length, support)
+        fun = Refined(base_fun, disc, names)
+        m = TrimModel(model.name, fun, names, dict(model.box), model.aircraft)
+        m.spread = model.spread
+        return m, tuple(use)
+
+    for rnd in range(max_rounds):
+        t0 = time.perf_counter()
+        open_ = [t for t in tracks if t.state == "open"]
+        if not open_:
+            break
+        maps = _maps_left()
+        if maps is not None and maps < MAPS_PER_ROUND:
+            status = "stopped"
+            message = (f"this process has {maps} memory maps left of the kernel's "
+                       "vm.max_map_count, fewer than a round needs (each round compiles the "
+                       f"corrected model, about {MAPS_PER_ROUND}); run refine in a fresh process "
+                       "(the CLI: one refine per run)")
+            break
+        left = budget - len(rows.x)
+        if left <= 0:
+            status = "budget spent"
+            break
+        plan, extra = [], []  # (track, point, kind, result): the trims, the points about them
+        bar = tqdm(open_, desc=f"refine round {rnd}: trims", disable=not progress, leave=False)
+        for t in bar:
+            r = solve_trim(current, t.speed)  # what a user gets: every start, least power
+            t.result = r
+            if r.status == "outside_trusted_box":
+                t.state, t.message = "outside", r.message
+                continue
+            seen = rows.find(r.inputs)
+            rng = np.random.default_rng([rnd, int(round(100 * t.speed))])
+            if seen is not None and rows.status[seen] != "ok":
+                # the oracle had no answer at this very state: ask about it instead, so that
+                # answers nearby can move the model's trim, until MAX_ORACLE_FAILURES
+                if t.failures >= MAX_ORACLE_FAILURES:
+                    t.state = "oracle failed"
+                    t.message = (f"the model's trim lies where the oracle gave no answer "
+                                 f"({rows.status[seen]}), also after {t.failures} tries "
+                                 "around it; not verified")
+                    continue
+                if t.centre is not None and rows.find(t.centre) is not None and rows.status[
+                        rows.find(t.centre)] == "ok":  # on the way from the last answered state
+                    shrink = 0.5 ** max(0, t.failures - 1)  # closer each time they fail
+                    probes = [t.centre + shrink * f * (r.inputs - t.centre)
+                              for f in (1 / 3, 2 / 3)]
+                else:
+                    probes = list(_around(current, r.inputs, t.radius, 2, rng))
+                for xa in probes:
+                    plan.append((t, xa, "probe", r))
+                continue
+            plan.append((t, r.inputs, "trim" if r.ok else "closest", r))
+            if explore and rnd == 0:
+                for xe in _alternatives(current, t.speed, r):
+                    extra.append((t, xe, "explore", r))
+            if around:
+                for xa in _around(current, r.inputs, t.radius, around, rng):
+                    extra.append((t, xa, "around", r))
+        bar.close()
+        plan = (plan + extra)[:left]
+        if not plan:
+            continue
+        idx, t_oracle, o_msg = rows.ask(oracle, np.array([p[1] for p in plan]), rnd)
+        worst_r, worst_p = 0.0, 0.0
+        probed = {}
+        for (t, x, kind, r), i in zip(plan, idx):
+            if kind == "probe":
+                probed.setdefault(id(t), (t, []))[1].append(rows.status[i] == "ok")
+            if kind in ("around", "probe", "explore"):
+                continue
+            if rows.status[i] != "ok":
+                t.failures += 1
+                t.radius = max(RADIUS[0], 0.5 * t.radius)
+                t.history.append((rnd, math.nan, math.nan, kind))
+                t.message = f"oracle: {rows.status[i]} at the model's trim, round {rnd}" + (
+                    f" ({o_msg})" if o_msg else "")
+                if t.failures >= MAX_ORACLE_FAILURES:
+                    t.state = "oracle failed"
+                continue
+            o = dict(zip(names, rows.y[i]))
+            res = _short(trim_residuals(model.aircraft, o, x, 0.0, mp))
+            worst = max(abs(v) for v in res.values())
+            pred = current.evaluate(x)
+            mine = _short(trim_residuals(model.aircraft, pred, x, 0.0, mp))
+            perr = (pred["power"] - o["power"]) / max(abs(o["power"]), 1e-9)
+            miss = max(max(abs(res[k] - mine[k]) for k in res) / tol, abs(perr) / power_tol)
+            t.history.append((rnd, worst, perr, kind))
+            if kind == "trim":
+                worst_r, worst_p = max(worst_r, worst), max(worst_p, abs(perr))
+            t.centre = x
+            if miss <= 1.0:
+                t.radius = min(RADIUS[2], 2.0 * t.radius)
+            elif miss > 4.0:
+                t.radius = max(RADIUS[0], 0.5 * t.radius)
+            if kind == "trim" and max(worst / tol, abs(perr) / power_tol) <= 1.0:
+                t.state, t.verified = "holds", int(i)
+                t.message = f"holds (round {rnd})"
+            elif kind == "closest" and miss <= 1.0:
+                mw = max(abs(v) for v in mine.values())
+                lim = r.limit or "no bound active"
+                t.state = "infeasible"
+                t.message = (f"no trim: at the model's closest point ({lim}) the model leaves "
+                             f"{100 * mw:.2f} % and the oracle {100 * worst:.2f} % (round {rnd})")
+        for t, ok in probed.values():
+            t.failures += 1  # a round spent about a state the oracle could not answer
+            t.radius = max(RADIUS[0], 0.5 * t.radius)
+            t.history.append((rnd, math.nan, math.nan, "probe"))
+            t.message = f"round {rnd}: probed about an unanswered trim ({sum(ok)} answers)"
+        current, _ = fit()
+        reopened = False
+        for t in tracks:  # a verified trim must still be the model's trim
+            if t.state != "holds":
+                continue
+            r = solve_trim(current, t.speed)
+            t.result = r
+            if not r.ok or _distance(current, r.inputs, rows.x[t.verified]) > MOVED:
+                t.state, t.verified, reopened = "open", None, True
+                t.message = f"reopened in round {rnd}: the refit moved its trim"
+        if reopened:  # their rows are ordinary data now
+            current, _ = fit()
+        rads = [t.radius for t in tracks if t.state == "open"]
+        summ = RoundSummary(rnd, len(plan), len(rows.x),
+                            sum(t.state != "open" for t in tracks),
+                            sum(t.state == "open" for t in tracks), worst_r, worst_p,
+                            float(np.median(rads)) if rads else math.nan,
+                            float(record.get("length", math.nan)),
+                            time.perf_counter() - t0, t_oracle, rows.reused)
+        rows.reused = 0
+        rounds.append(summ)
+        if say:
+            say(summ.line())
+    if all(t.state in ("holds", "infeasible") for t in tracks):
+        status = "converged"
+    elif all(t.state != "open" for t in tracks):
+        status = "incomplete"  # a speed outside the box, or where the oracle gave no answer
+    # the final trims and their verification
+    trims, checks = [], []
+    for t in tracks:
+        r = t.result if t.result is not None else solve_trim(current, t.speed)
+        if t.state in ("holds",) and t.verified is not None:
+            i = t.verified
+            o = dict(zip(names, rows.y[i]))
+            res = _short(trim_residuals(model.aircraft, o, rows.x[i], 0.0, mp))
+            pc = PointCheck(model.name, "trim", t.speed, r.status, "holds", rows.x[i], res,
+                            current.evaluate(rows.x[i])["power"], o["power"], t.message)
+        elif t.state == "infeasible":
+            pc = PointCheck(model.name, "trim", t.speed, "infeasible", "no trim (surrogate)",
+                            t.centre, {k: math.nan for k in ("lift", "drag", "pitch")},
+                            math.nan, math.nan, t.message)
+            r = replace(r, status="infeasible", message=t.message)
+        else:
+            last = [h for h in t.history if math.isfinite(h[1])]
+            verdict = {"outside": "no trim (surrogate)", "oracle failed": "oracle failed"}.get(
+                t.state, "not verified")  # open: the final model's trim was not asked about
+            pc = PointCheck(model.name, "trim", t.speed, r.status, verdict, r.inputs,
+                            {k: math.nan for k in ("lift", "drag", "pitch")}, r.power_W,
+                            math.nan, t.message or (
+                                f"not verified: {status}; last residual on the oracle "
+                                f"{100 * last[-1][1]:.2f} %" if last else f"not verified: "
+                                f"{status}"))
+        trims.append(r)
+        checks.append(pc)
+    ver = Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol)
+    n_hold = sum(t.state == "holds" for t in tracks)
+    n_inf = sum(t.state == "infeasible" for t in tracks)
+    left = [f"{t.speed:g}" for t in tracks if t.state == "open"]
+    failed = [f"{t.speed:g}" for t in tracks if t.state == "oracle failed"]
+    stop_note = f" ({message})" if message else ""
+    message = (f"{status}{stop_note}: {n_hold} of {len(tracks)} trims hold on {ver.oracle} within "
+               f"{100 * tol:g} % (power {100 * power_tol:g} %)"
+               + (f", {n_inf} infeasible on both" if n_inf else "")
+               + (f"; still open at {', '.join(left)} m/s" if left else "")
+               + (f"; the oracle gave no answer at the trim at {', '.join(failed)} m/s"
+                  if failed else "")
+               + f"; {len(rows.x)} oracle rows of a budget of {budget}, {len(rounds)} rounds.")
+    ds_out = None
+    if dataset is not None:
+        ds_out = _augment(dataset, rows, getattr(oracle, "name", "oracle"))
+    return RefineResult(status, message, current, trims, ver, rounds, tracks,
+                        rows.result(getattr(oracle, "name", "oracle")), rows.round, ds_out,
+                        record)
+
+
+def _augment(ds: Dataset, rows: _Rows, source: str) -> Dataset:
+    """``ds`` with the refine rows appended (split ``train``; not-converged rows kept with their
+    status), a ``refine_round`` column (-1 for the original rows) and a provenance line."""
+    n = len(rows.x)
+    y = np.full((n, len(ds.output_names)), np.nan)
+    for k, name in enumerate(ds.output_names):
+        if name in rows.names:
+            y[:, k] = rows.y[:, rows.names.index(name)]
+    st = np.array([s if s in ("ok", "not_converged") else "not_converged" for s in rows.status])
+    st = np.where(np.all(np.isfinite(y), axis=1) | (st != "ok"), st, "not_converged")
+    # rows the dataset already has (a refine point on a training row) are not added twice
+    key = {tuple(np.round(r, 9)) for r in ds.inputs}
+    new = np.array([tuple(np.round(r, 9)) not in key for r in rows.x], dtype=bool)
+    _, first = np.unique(np.round(rows.x, 9), axis=0, return_index=True)
+    uniq = np.zeros(n, dtype=bool)
+    uniq[first] = True
+    keep = new & uniq
+    extra = {k: np.concatenate([v, np.full(int(keep.sum()), np.nan)]) for k, v in ds.extra.items()}
+    extra["refine_round"] = np.concatenate([ds.extra.get("refine_round", np.full(len(ds), -1.0)),
+                                            rows.round[keep].astype(float)])
+    header = dict(ds.header)
+    header["refine"] = (f"{int(keep.sum())} rows added by vtol-aero refine from the oracle "
+                        f"'{source}' (refine_round >= 0; split train)")
+    return replace(ds, inputs=np.concatenate([ds.inputs, rows.x[keep]]),
+                   outputs=np.concatenate([ds.outputs, y[keep]]),
+                   status=np.concatenate([ds.status, st[keep]]),
+                   split=np.concatenate([ds.split, np.array(["train"] * int(keep.sum()))]),
+                   extra=extra)
+
+
+def plot_refine(result: RefineResult, path, title: str = "") -> None:
+    """Worst residual on the oracle against round, one line per speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    cmap = plt.get_cmap("viridis")
+    vmax = max(t.speed for t in result.tracks) or 1.0
+    for t in result.tracks:
+        h = [x for x in t.history if math.isfinite(x[1])]
+        if not h:
+            continue
+        c = cmap(t.speed / vmax)
+        r = [x[0] for x in h]
+        a1.plot(r, [100 * x[1] for x in h], "o-", color=c, mfc="none", label=f"{t.speed:g} m/s")
+        a2.plot(r, [100 * abs(x[2]) for x in h], "o-", color=c, mfc="none")
+        closest = [x for x in h if x[3] == "closest"]
+        if closest:
+            a1.plot([x[0] for x in closest], [100 * x[1] for x in closest], "x", color=c, ms=9)
+    a1.axhline(100 * result.verification.tol, color="k", ls="--", lw=0.8, label="tolerance")
+    a2.axhline(100 * result.verification.power_tol, color="k", ls="--", lw=0.8)
+    a1.set_ylabel("worst residual on the oracle [% of W, W c]")
+    a2.set_ylabel("|power error| at the trim [%]")
+    for ax in (a1, a2):
+        ax.set_xlabel("round")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    a1.legend(fontsize=7, ncol=2)
+    fig.suptitle(title or f"refine on {result.verification.oracle}: {result.status} "
+                 "(x: the model's closest point where it finds no trim)")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def write_result(result: RefineResult, folder, base_folder, overwrite: bool = False) -> dict:
+    """Write a finished refine into ``folder``: the refined model (``model/``), the dataset with
+    the refine rows (``data.csv``), the final verification (``verify.csv``), ``refine.json`` and
+    the figure ``refine.png`` (the checkpoint ``oracle_rows.csv`` is already there). Returns the
+    paths written."""
+    import jax.numpy as jnp
+
+    from vtol_aero.data import save_dataset
+    from vtol_aero.discrepancy import Discrepancy, save_refined
+
+    folder = Path(folder)
+    fun = result.model.fun
+    disc = fun.discrepancy if isinstance(fun, Refined) else Discrepancy(
+        jnp.zeros((0, 8)), jnp.zeros((0, 8)), jnp.zeros((0, len(result.model.outputs))),
+        jnp.ones(len(result.model.outputs)))
+    paths = {"model": folder / "model", "data": folder / "data.csv",
+             "verify": folder / "verify.csv", "json": folder / "refine.json",
+             "figure": folder / "refine.png", "checkpoint": folder / CHECKPOINT}
+    save_refined(paths["model"], base_folder, disc, result.model.outputs,
+                 {"refine": {"status": result.status, "message": result.message,
+                             "oracle": result.verification.oracle,
+                             "oracle_rows": int(len(result.row_round)),
+                             "tolerance": {"force_moment": result.verification.tol,
+                                           "power": result.verification.power_tol},
+                             "discrepancy": result.discrepancy_record}},
+                 overwrite=overwrite)
+    if result.dataset is not None:
+        save_dataset(result.dataset, paths["data"])
+    else:
+        paths.pop("data")
+    result.verification.to_csv(paths["verify"])
+    plot_refine(result, paths["figure"])
+    write_text(paths["json"], result.to_json())
+    return paths
