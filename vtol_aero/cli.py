@@ -116,8 +116,8 @@ stops when every trim holds (exit 0) or the budget is spent (exit 1). OUT gets m
 """
 
 EPILOG_DEMO = """examples:
-  vtol-aero demo                      # ~6 minutes on 2 cores; open vtol-aero-demo/report.html
-  vtol-aero demo --quick -o try       # ~3.5 minutes, smaller budgets (stated in the report)
+  vtol-aero demo                      # ~8 minutes on 2 cores; open vtol-aero-demo/report.html
+  vtol-aero demo --quick -o try       # ~4 minutes, smaller budgets (stated in the report)
   vtol-aero demo --seed 3 -o seed3    # another training seed
 Each step is one vtol-aero command; the report lists them, so any step can be rerun alone.
 """
@@ -824,7 +824,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "trim, corridor, transition, report.html", epilog=EPILOG_DEMO,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-o", "--output", default="vtol-aero-demo", help="output folder")
-    p.add_argument("--quick", action="store_true", help="smaller budgets: about 3.5 minutes")
+    p.add_argument("--quick", action="store_true", help="smaller budgets: about 4 minutes")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--workers", default="auto", help="processes for the corridor")
     p.set_defaults(func=cmd_demo)

@@ -1,0 +1,185 @@
+"""Issue 12's targets: refine default PIML-A until its trims hold on the reference model.
+
+    python benchmarks/bench_refine.py                        # trim data (budget 40), paper (60)
+    python benchmarks/bench_refine.py --data trim --seeds 3
+    python benchmarks/bench_refine.py --truth                # + the reference's own trims
+
+For each dataset and training seed: train PIML-A with the defaults ``vtol-aero train`` uses, trim
+it at 0, 5, ..., 45 m/s and check the trims on the reference model (before), then run
+``trim.refine`` with the reference oracle and the dataset's budget of extra oracle rows, and check
+the refined model's trims again, re-solved from scratch (after; the same check ``vtol-aero
+verify`` makes, not the loop's own bookkeeping). Tolerances: 1 % of W (forces), 1 % of W c
+(pitching moment), power within 3 % of the reference's at the same state.
+
+``--truth`` also trims the reference model itself through the CasADi bridge at each speed (slow:
+20-60 s a point; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
+power against the reference's least-power trim (in the trim data's box; the paper data's box
+holds the hover rotors at 5000 RPM, another problem, not compared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import trim
+from trim.refine import refine
+from trim.verify import verify_trims
+from vtol_aero.data import load_dataset
+from vtol_aero.oracle import ReferenceOracle
+from vtol_aero.surrogates import SurrogateConfig
+from vtol_aero.training import TrainConfig, train
+
+BUDGET = {"trim": 40, "paper": 60}
+CACHE = Path(__file__).parent / ".cache" / "reference_trims.json"
+
+
+def reference_trims(speeds):
+    """Least-power trims of the reference model itself (cached: they take minutes)."""
+    import jax.numpy as jnp
+
+    from vtol_aero.paper import OUTPUTS, paper_operating_point
+    from vtol_aero.reference import ReferenceModel
+
+    cache = json.loads(CACHE.read_text()) if CACHE.is_file() else {}
+    todo = [v for v in speeds if f"{v:g}" not in cache]
+    if todo:
+        ref = ReferenceModel("default")
+
+        def f(x):
+            loads, _ = ref(paper_operating_point(ref.lowfi, x))
+            return jnp.concatenate([loads.coefficients_ref, loads.power[None]])
+
+        model = trim.TrimModel("reference", f, OUTPUTS, dict(trim.LOWFI_BOX, rpm_star=(
+            4000.0, 10000.0), rpm_port=(4000.0, 10000.0)), ref.lowfi.aircraft)
+        for v in todo:
+            t0 = time.perf_counter()
+            r = trim.solve_trim(model, v)
+            cache[f"{v:g}"] = {"status": r.status, "power_W": r.power_W,
+                               "inputs": [float(a) for a in r.inputs], "limit": r.limit,
+                               "time_s": time.perf_counter() - t0}
+            print(f"  reference trim at {v:g} m/s: {r.status}, {r.power_W:.0f} W "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            CACHE.parent.mkdir(exist_ok=True)
+            CACHE.write_text(json.dumps(cache, indent=1))
+    return cache
+
+
+def _count(ver):
+    pts = ver.points
+    hold = sum(p.verdict == "holds" for p in pts)
+    res = [p.worst for p in pts if math.isfinite(p.worst)]
+    perr = [abs(p.power_error) for p in pts if math.isfinite(p.power_error)]
+    return hold, max(res, default=math.nan), max(perr, default=math.nan)
+
+
+def one(case, speeds, around, explore):
+    """Train, verify, refine and verify again one (dataset, seed, budget); a JSON line."""
+    name, seed, budget = case.split(",")
+    seed, budget = int(seed), int(budget)
+    oracle = ReferenceOracle(progress=False)
+    tol, ptol = 0.01, 0.03
+    ds = load_dataset(name)
+    tr = ds.part("train")
+    t0 = time.perf_counter()
+    sur, _ = train(SurrogateConfig(kind="piml-a", outputs=ds.output_names), tr.inputs,
+                   tr.columns(ds.output_names), tc=TrainConfig(seed=seed), progress=False)
+    t_train = time.perf_counter() - t0
+    model = trim.TrimModel.from_surrogate(sur, ds.bounds, name="piml-a")
+    before = verify_trims(model, [trim.solve_trim(model, v) for v in speeds], oracle, tol, ptol)
+    t0 = time.perf_counter()
+    res = refine(model, oracle, speeds, dataset=ds, budget=budget, tol=tol, power_tol=ptol,
+                 around=around, explore=explore, progress=False, say=None)
+    t_ref = time.perf_counter() - t0
+    after = verify_trims(res.model, [trim.solve_trim(res.model, v) for v in speeds], oracle,
+                         tol, ptol)
+    hb, rb, pb = _count(before)
+    ha, ra, pa = _count(after)
+    print(json.dumps({"message": res.message, "t_refine": t_ref,
+                      "states": sorted({t.state for t in res.tracks}),
+                      "row": [name, len(tr), seed, budget, hb, rb, pb, len(res.row_round),
+                              len(res.rounds), ha, ra, pa, res.status, t_train, t_ref],
+                      "table": after.table(),
+                      "after": [p.power_oracle_W for p in after.points]}))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="trim,paper")
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--speeds", default="0,5,10,15,20,25,30,35,40,45")
+    ap.add_argument("--budget", type=int, default=None, help="override the per-dataset budget")
+    ap.add_argument("--around", type=int, default=0)
+    ap.add_argument("--no-explore", action="store_true")
+    ap.add_argument("--truth", action="store_true")
+    ap.add_argument("--table", action="store_true", help="print every point")
+    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    speeds = [float(v) for v in args.speeds.split(",")]
+    if args.one:
+        return one(args.one, speeds, args.around, not args.no_explore)
+    tol, ptol = 0.01, 0.03
+    rows, tables, finals = [], [], []
+    for name in args.data.split(","):
+        budget = args.budget or BUDGET.get(name, 40)
+        for seed in range(args.seeds):
+            # one process per case: every refine round compiles its corrected model (about
+            # 1000 memory maps for PIML-A), and a process has at most vm.max_map_count (65530)
+            cmd = [sys.executable, __file__, "--one", f"{name},{seed},{budget}", "--speeds",
+                   args.speeds, "--around", str(args.around)] + (
+                       ["--no-explore"] if args.no_explore else [])
+            out = subprocess.run(cmd, capture_output=True, text=True)
+            line = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+            if out.returncode or not line:
+                print(f"{name} seed {seed}: failed\n{out.stderr[-2000:]}", flush=True)
+                continue
+            r = json.loads(line[-1])
+            print(f"{name} seed {seed}: {r['message']} ({r['t_refine']:.0f} s; states "
+                  f"{r['states']})", flush=True)
+            rows.append(tuple(r["row"]))
+            tables.append(f"{name}, seed {seed}, after refine\n" + r["table"])
+            finals.append((name, seed, r["after"]))
+    n = len(speeds)
+    print(f"\ntrims at {args.speeds} m/s on the reference model: hold = within {100 * tol:g} % "
+          f"of W (and W c) and power within {100 * ptol:g} %; residual and power error are the "
+          "worst over the speeds")
+    print(f"{'data':6s} {'rows':>4s} {'seed':>4s} {'budget':>6s} | {'hold':>5s} {'resid':>7s} "
+          f"{'P err':>6s} | {'used':>4s} {'rnds':>4s} {'hold':>5s} {'resid':>7s} {'P err':>6s} "
+          f"{'status':>13s} {'train s':>7s} {'refine s':>8s}")
+    print(f"{'':23s}|{'before':^21s}|{'after refine':^60s}")
+    for r in rows:
+        print(f"{r[0]:6s} {r[1]:4d} {r[2]:4d} {r[3]:6d} | {r[4]:2d}/{n:<2d} {100 * r[5]:6.2f}% "
+              f"{100 * r[6]:5.1f}% | {r[7]:4d} {r[8]:4d} {r[9]:2d}/{n:<2d} {100 * r[10]:6.2f}% "
+              f"{100 * r[11]:5.1f}% {r[12]:>13s} {r[13]:7.0f} {r[14]:8.0f}")
+    if args.table:
+        print("\n" + "\n\n".join(tables))
+    if args.truth:
+        cache = reference_trims(speeds)
+        print("\nrefined trims' power against the reference model's own least-power trim")
+        print(f"{'data':6s} {'seed':>4s} " + " ".join(f"{v:>7g}" for v in speeds))
+        print(f"{'ref W':11s} " + " ".join(
+            f"{cache[f'{v:g}']['power_W']:7.0f}" if cache[f"{v:g}"]["status"] == "trimmed"
+            else f"{'none':>7s}" for v in speeds))
+        for name, seed, after in finals:
+            if name != "trim":
+                continue  # the paper box holds the hover rotors at 5000 RPM: another problem
+            cells = []
+            for v, p in zip(speeds, after):
+                c = cache[f"{v:g}"]
+                if c["status"] != "trimmed" or p is None or not math.isfinite(p):
+                    cells.append(f"{'-':>7s}")
+                else:
+                    cells.append(f"{100 * (p / c['power_W'] - 1):+6.1f}%")
+            print(f"{name:6s} {seed:4d} " + " ".join(cells))
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=4)
+    main()
