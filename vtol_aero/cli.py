@@ -793,10 +793,16 @@ def cmd_refine(args) -> int:
     write_text(out / "refine.json", json.dumps({"status": "running", "command": " ".join(
         args.argv or [])}) + "\n")
     say = None if (args.quiet or args.json) else print
-    res = refine(model, oracle, speeds, dataset=ds, budget=args.budget, tol=args.tol,
-                 power_tol=args.power_tol, max_rounds=args.max_rounds,
-                 explore=not args.no_explore, folder=out,
-                 resume=args.resume, progress=not args.quiet, say=say)
+    try:
+        res = refine(model, oracle, speeds, dataset=ds, budget=args.budget, tol=args.tol,
+                     power_tol=args.power_tol, max_rounds=args.max_rounds,
+                     explore=not args.no_explore, folder=out,
+                     resume=args.resume, progress=not args.quiet, say=say)
+    except KeyboardInterrupt:
+        print(f"vtol-aero: interrupted; every oracle row that came back is in "
+              f"{out / CHECKPOINT}. Continue with the same command and --resume.",
+              file=sys.stderr)
+        return 130
     paths = write_result(res, out, args.model, overwrite=True)
     if args.json:
         print(res.to_json())
