@@ -188,6 +188,11 @@ def load_checkpoint(folder) -> tuple[np.ndarray, tuple, np.ndarray, np.ndarray, 
 
 
 # ------------------------------------------------------------------------------ the loop
+def _matches(xs, p) -> np.ndarray:
+    """Indices of the rows of ``xs`` at the inputs ``p`` (to 1e-9, relative)."""
+    return np.flatnonzero(np.all(np.abs(xs - p) <= 1e-9 * (1 + np.abs(p)), axis=1))
+
+
 class _Rows:
     """Every oracle row of the loop, and the checkpoint they are written to."""
 
@@ -203,7 +208,7 @@ class _Rows:
 
     def find(self, p) -> int | None:
         """The index of an earlier row at the inputs ``p`` (to 1e-9), if any."""
-        hit = np.flatnonzero(np.all(np.abs(self.x - p) <= 1e-9 * (1 + np.abs(p)), axis=1))
+        hit = _matches(self.x, p)
         return int(hit[0]) if hit.size else None
 
     def ask(self, oracle, pts, rnd) -> tuple[np.ndarray, float, str]:
@@ -217,7 +222,7 @@ class _Rows:
             j = self.find(p)
             if j is None:
                 j = next((len(self.x) + k for k, q in enumerate(new)
-                          if np.all(np.abs(q - p) <= 1e-9 * (1 + np.abs(p)))), None)
+                          if _matches(q[None, :], p).size), None)
             if j is None:
                 j = len(self.x) + len(new)
                 new.append(p)
@@ -232,7 +237,7 @@ class _Rows:
             px, pnames, py, pst, _ = self.previous
             todo = []
             for i, p in enumerate(new):
-                hit = np.flatnonzero(np.all(np.abs(px - p) <= 1e-9 * (1 + np.abs(p)), axis=1))
+                hit = _matches(px, p)
                 if hit.size:
                     for k, n in enumerate(self.names):
                         if n in pnames:
@@ -265,10 +270,6 @@ class _Rows:
 
     def result(self, source) -> OracleResult:
         return OracleResult(self.x, self.y, self.names, self.status.astype(str), "", 0.0, source)
-
-
-def _x0(x8) -> dict:
-    return {n: float(x8[i]) for n, i in _SYM_IDX.items()}
 
 
 def _around(model: TrimModel, x, radius, k, rng) -> np.ndarray:
