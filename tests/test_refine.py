@@ -175,6 +175,52 @@ def test_discrepancy_interpolates_its_rows_and_is_zero_beyond_its_speed_support(
         np.testing.assert_allclose(g[:, j] * 2 * h[j], fd, rtol=1e-4, atol=1e-8)
 
 
+def test_an_updated_model_trims_as_one_built_afresh_and_compiles_nothing(aircraft):
+    # refine hands its solvers each round's discrepancy (padded to fixed shapes) instead of
+    # compiling a new model: the padded function equals the unpadded one (value and gradient),
+    # and the updated model's trim is the trim of a model built from scratch (its own compile)
+    from trim.bridge import registry_size
+    from vtol_aero.discrepancy import Refined
+
+    base = toy(**BASE)
+    truth = jax.vmap(toy(**TRUTH))
+    rng = np.random.default_rng(7)
+    lo = np.array([v[0] for v in BOX.values()])
+    width = np.array([v[1] - v[0] for v in BOX.values()])
+
+    def disc(n):
+        x = lo + rng.uniform(size=(n, 8)) * width
+        x[:, 0] = 30.0 + rng.uniform(-2, 2, size=n)
+        x[:, 7] = 0.0
+        r = np.asarray(truth(jnp.asarray(x))) - np.asarray(jax.vmap(base)(jnp.asarray(x)))
+        return fit_discrepancy(x, r, lo, width, np.ones(4), speed_support=10.0)[0]
+
+    d1, d2 = disc(3), disc(6)
+    p2 = d2.padded(8)
+    assert p2.centres.shape == (8, 8) and p2.rows == d2.rows == 6
+    x = jnp.asarray(lo + rng.uniform(size=(5, 8)) * width).at[:, 0].set(30.0)
+    np.testing.assert_allclose(np.asarray(jax.vmap(p2)(x)), np.asarray(jax.vmap(d2)(x)),
+                               rtol=1e-12, atol=1e-14)  # zeros added: rounding only
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(p2)(x[0])),
+                               np.asarray(jax.jacfwd(d2)(x[0])), rtol=1e-12, atol=1e-15)
+    m = trim.TrimModel("toy", Refined(base, d1.padded(8), OUT), OUT, dict(BOX), aircraft)
+    first = trim.solve_trim(m, 30.0)
+    solvers, callbacks = dict(m.cache), registry_size()
+    assert m.update(Refined(base, p2, OUT))
+    updated = trim.solve_trim(m, 30.0)
+    assert registry_size() == callbacks and m.cache == solvers  # nothing new was built
+    fresh = trim.solve_trim(trim.TrimModel("new", Refined(base, d2, OUT), OUT, dict(BOX),
+                                           aircraft), 30.0)
+    assert first.ok and updated.ok and fresh.ok
+    assert abs(updated.power_W / first.power_W - 1) > 1e-3  # the update changed the model
+    np.testing.assert_allclose(updated.inputs, fresh.inputs, rtol=1e-7, atol=1e-7)
+    assert updated.power_W == pytest.approx(fresh.power_W, rel=1e-9)
+    # other shapes, or another base model, are refused and change nothing
+    assert not m.update(Refined(base, d2.padded(16), OUT))
+    assert not m.update(Refined(toy(**TRUTH), p2, OUT))
+    assert trim.solve_trim(m, 30.0).power_W == pytest.approx(updated.power_W, rel=1e-12)
+
+
 def test_a_refined_model_is_ordinary_files_that_load_and_are_checked(tmp_path):
     from vtol_aero.data import ModelFileError
     from vtol_aero.discrepancy import Refined, load_refined, save_refined
@@ -223,8 +269,6 @@ def test_a_refined_model_is_ordinary_files_that_load_and_are_checked(tmp_path):
 @pytest.mark.slow
 def test_refine_command_writes_files_every_command_reads_and_resumes(tmp_path, capsys):
     import json
-    import subprocess
-    import sys
 
     from vtol_aero.cli import main
     from vtol_aero.data import load_dataset
@@ -237,11 +281,9 @@ def test_refine_command_writes_files_every_command_reads_and_resumes(tmp_path, c
             "--max-rounds", "3", "--out", str(out), "--json", "--quiet"]
 
     def refine_cli(*extra):
-        # its own process: each round compiles the corrected model (about 1000 memory maps
-        # for the low-fidelity model), and the test process must stay below vm.max_map_count
-        p = subprocess.run([sys.executable, "-m", "vtol_aero.cli", *argv, *extra],
-                           capture_output=True, text=True, timeout=900)
-        return p.returncode, p.stdout, p.stderr
+        code = main([*argv, *extra])
+        out = capsys.readouterr()
+        return code, out.out, out.err
 
     code, stdout, _ = refine_cli()
     first = json.loads(stdout)

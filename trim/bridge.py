@@ -18,6 +18,11 @@ callback is kept in a module registry for the life of the process: CasADi only h
 references to Python callbacks, and letting one be garbage-collected during a solve would crash
 the interpreter.
 
+``jax_function(f, n_in, params=box)`` wraps ``f(x, p)``, where ``p = box.value`` is a pytree of
+arrays read at every call: the arrays are arguments of the compiled kernels, not constants baked
+into them, so giving ``box.value`` new arrays of the same shapes changes the function without
+compiling anything again (``trim.refine`` updates its corrected model this way each round).
+
 Everything is float64: the bridge refuses to run if JAX's x64 mode is off, and checks the dtype
 that the JAX function returns.
 """
@@ -32,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["jax_function", "JaxCallback", "registry_size", "casadi_name"]
+__all__ = ["jax_function", "JaxCallback", "ParamBox", "registry_size", "casadi_name"]
 
 _REGISTRY: list = []  # every callback handed to CasADi, kept alive for the process
 _LOCK = threading.Lock()
@@ -49,15 +54,35 @@ def _keep(cb):
     return cb
 
 
+class ParamBox:
+    """The arrays a parameterised bridge function reads at each call (``value``: a pytree).
+    ``version`` counts the values set, so results cached for an older value are not reused."""
+
+    def __init__(self, value):
+        self.version = 0
+        self._value = value
+
+    @property
+    def value(self):
+        return self._value
+
+    @value.setter
+    def value(self, new):
+        self._value = new
+        self.version += 1
+
+
 class _Kernels:
     """The jitted JAX functions and the sparsity patterns shared by the three levels."""
 
-    def __init__(self, f, n_in: int, batch: int):
+    def __init__(self, f, n_in: int, batch: int, params: ParamBox | None = None):
         if not jax.config.jax_enable_x64:
             raise RuntimeError("trim.bridge: JAX is in float32 mode. Fix: import vtol_aero first, "
                                "or set jax.config.update('jax_enable_x64', True).")
         self.n, self.N = int(n_in), int(batch)
-        probe = jax.eval_shape(f, jax.ShapeDtypeStruct((self.n,), jnp.float64))
+        self.box = params if params is not None else ParamBox(())
+        fp = f if params is not None else (lambda x, _p: f(x))
+        probe = jax.eval_shape(fp, jax.ShapeDtypeStruct((self.n,), jnp.float64), self.box.value)
         if probe.ndim != 1:
             raise ValueError(f"trim.bridge: the function returns shape {probe.shape}; expected a "
                              "flat vector (n_out,). Fix: return jnp.ravel(...) or stack outputs.")
@@ -66,13 +91,14 @@ class _Kernels:
                             "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
         self.m = int(probe.shape[0])
         n, m, N = self.n, self.m, self.N
-        self.f = jax.jit(jax.vmap(f))
+        self.f = jax.jit(jax.vmap(fp, in_axes=(0, None)))
 
-        def with_value(x):
-            y = f(x)
+        def with_value(x, p):
+            y = fp(x, p)
             return y, y
 
-        self.jac = jax.jit(jax.vmap(jax.jacfwd(with_value, has_aux=True)))  # (N, m, n), (N, m)
+        # (N, m, n), (N, m)
+        self.jac = jax.jit(jax.vmap(jax.jacfwd(with_value, has_aux=True), in_axes=(0, None)))
         # IPOPT asks for the objective and the constraints (and their derivatives) separately at
         # the same point; one evaluation serves both (the last point's value and Jacobian)
         self._last_f = (None, None)
@@ -80,9 +106,9 @@ class _Kernels:
         # compile value and Jacobian now (once), not inside the first solve; the Hessian
         # compiles on first use, as limited-memory IPOPT never asks for it
         zeros = jnp.zeros((N, n))
-        jax.block_until_ready(self.f(zeros))
-        jax.block_until_ready(self.jac(zeros))
-        self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(f))))  # (N, m, n, n)
+        jax.block_until_ready(self.f(zeros, self.box.value))
+        jax.block_until_ready(self.jac(zeros, self.box.value))
+        self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None)))  # (N,m,n,n)
         # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
         i, k, j = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), indexing="ij")
         rows1, cols1 = (i * m + k).ravel(), (i * n + j).ravel()
@@ -104,16 +130,19 @@ class _Kernels:
         x = x.full() if isinstance(x, ca.DM) else np.asarray(x, dtype=np.float64)
         return x.reshape(self.N, self.n)
 
+    def _key(self, x):  # the point, and which arrays it was evaluated with
+        return (x.tobytes(), self.box.version)
+
     def value(self, x):
-        key = x.tobytes()
+        key = self._key(x)
         if self._last_f[0] != key:
-            self._last_f = (key, np.asarray(self.f(jnp.asarray(x))))
+            self._last_f = (key, np.asarray(self.f(jnp.asarray(x), self.box.value)))
         return self._last_f[1]
 
     def jacobian(self, x):
-        key = x.tobytes()
+        key = self._key(x)
         if self._last_j[0] != key:
-            J, y = self.jac(jnp.asarray(x))
+            J, y = self.jac(jnp.asarray(x), self.box.value)
             self._last_j = (key, np.asarray(J))
             self._last_f = (key, np.asarray(y))
         return self._last_j[1]
@@ -165,7 +194,7 @@ class JaxCallback(ca.Callback):
             return [k.value(x).reshape(-1, 1)]
         if self.level == 1:
             return [ca.DM(k.sp1, k.jacobian(x).ravel()[k.order1])]
-        H = np.asarray(k.hes(jnp.asarray(x)))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+        H = np.asarray(k.hes(jnp.asarray(x), k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         nnz_rows = k.N * k.m * k.N * k.n
         return [ca.DM(k.sp2, H.ravel()[k.order2]), ca.DM(nnz_rows, k.N * k.m)]
 
@@ -198,13 +227,14 @@ def casadi_name(name: str) -> str:
 
 
 def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
-                 opts: dict | None = None) -> JaxCallback:
-    """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function.
+                 opts: dict | None = None, params: ParamBox | None = None) -> JaxCallback:
+    """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function; with
+    ``params``, ``f(x, params.value)``, the arrays read at each call (see the module docstring).
 
     With ``batch=N`` the function takes the N points stacked (N * n_in,) and returns their outputs
     stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.
     The returned object is a ``casadi.Function``; it and its derivative callbacks stay alive for
     the process (see the module docstring).
     """
-    kernels = _Kernels(f, n_in, 1 if batch is None else batch)
+    kernels = _Kernels(f, n_in, 1 if batch is None else batch, params)
     return _keep(JaxCallback(casadi_name(name), kernels, 0, opts))

@@ -14,6 +14,8 @@ from vtol_aero.data import ModelFileError
 from vtol_aero.model import LowFidelityModel, require_float64
 from vtol_aero.paper import OUTPUTS, PAPER_INPUTS, paper_function
 
+from .bridge import ParamBox, jax_function
+
 __all__ = ["TrimModel", "LOWFI_BOX"]
 
 # where the low-fidelity model may be used: the paper's box, any tilt-rotor RPM up to 10000, hover
@@ -57,13 +59,46 @@ class TrimModel:
                              "surrogate with those outputs.")
         require_float64(f"TrimModel {self.name}")
         fun = self.fun
-        self._jit = jax.jit(lambda x: fun(x))  # a surrogate module is not hashable itself
+        # a model that splits into f(x, p) (a refined model: p its discrepancy's arrays) is
+        # compiled with p as an argument, so update() can swap p in without a new compile
+        if hasattr(fun, "split"):
+            self._pfun, p = fun.split()
+            self.params = ParamBox(p)
+        else:
+            self._pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
+        pfun = self._pfun
+        self._jit = jax.jit(lambda x, p: pfun(x, p))  # a surrogate module is not hashable
 
     def evaluate(self, x) -> dict[str, float]:
         """Outputs at one input vector (8,), evaluated by JAX outside any optimiser."""
         require_float64(f"TrimModel {self.name}")
-        y = np.asarray(self._jit(np.asarray(x, dtype=float)))
+        y = np.asarray(self._jit(np.asarray(x, dtype=float), self.params.value))
         return dict(zip(self.outputs, map(float, y)))
+
+    def casadi(self, name: str, batch: int | None = None):
+        """This model as a CasADi function through the bridge (``batch``: N points stacked)."""
+        return jax_function(self._pfun, 8, batch=batch, name=name, params=self.params)
+
+    def update(self, fun) -> bool:
+        """Make this model ``fun``, keeping everything compiled from it (the solvers in
+        :attr:`cache` included), when ``fun`` differs from the current function only in the
+        arrays that :meth:`casadi` passes as arguments: the same base model, arrays of the same
+        shapes (a refined model with its discrepancy padded, see
+        ``vtol_aero.discrepancy.Discrepancy.padded``). Returns False, changing nothing,
+        otherwise: then build a new TrimModel."""
+        if not (hasattr(fun, "split") and hasattr(self.fun, "split")
+                and getattr(fun, "base", None) is getattr(self.fun, "base", None)):
+            return False
+        _, p = fun.split()
+        old = self.params.value
+        same = jax.tree.structure(p) == jax.tree.structure(old) and all(
+            np.shape(a) == np.shape(b) and np.result_type(a) == np.result_type(b)
+            for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(old), strict=True))
+        if not same:
+            return False
+        self.fun = fun
+        self.params.value = p
+        return True
 
     @property
     def lo(self) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 
 from vtol_aero.files import write_text
 
-from .bridge import casadi_name, jax_function
+from .bridge import casadi_name
 from .model import TrimModel
 
 __all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict",
@@ -120,7 +120,7 @@ class _TrimNLP:
             for i in self.map[n]:
                 parts[i] = self.lo[j] + self.width[j] * u[j]
         x8 = ca.vertcat(*parts)
-        f = jax_function(model.fun, 8, name=f"{model.name}_trim")
+        f = model.casadi(f"{model.name}_trim")
         y = f(x8)
         o = {k: y[i] for i, k in enumerate(model.outputs)}
         ac = model.aircraft

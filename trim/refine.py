@@ -68,7 +68,9 @@ CHECKPOINT = "oracle_rows.csv"
 MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
 RADIUS = (0.01, 0.1, 0.5)  # trust-region half-width: smallest, initial, largest [box widths]
 MAX_ORACLE_FAILURES = 3  # per speed, before it is given up as "oracle failed"
-MAPS_PER_ROUND = 3000  # memory maps a round may compile into (PIML-A: about 1100), with margin
+# memory maps a round may compile into, with margin: the first fit compiles the corrected model
+# (PIML-A: about 1100 maps); later rounds reuse it (about 6 maps a round, measured)
+MAPS_PER_ROUND = 3000
 _SYM_IDX = {"alpha_deg": 1, "rpm_tilt": 2, "tilt_deg": 4, "elevator_deg": 6, "rpm_hover": 7}
 
 
@@ -301,6 +303,14 @@ def _alternatives(model: TrimModel, speed: float, r: TrimResult) -> list:
     return keep
 
 
+def _capacity(budget: int, rows: int) -> int:
+    """Rows the corrected model is compiled for: the whole budget (up to 256 rows), else the
+    next power of two, so a large budget compiles a few times, not every round."""
+    if budget <= 256:
+        return max(budget, rows)
+    return max(256, 1 << (max(rows, 1) - 1).bit_length())
+
+
 def _maps_left() -> int | None:
     """Memory maps this process may still open (Linux; None elsewhere): JAX's compiled code
     lives in them, and running out ends the process inside LLVM."""
@@ -352,7 +362,13 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     previous = load_checkpoint(folder) if resume else None
     rows = _Rows(names, folder, previous)
     base_fun = model.fun
-    base_batch = jax.jit(jax.vmap(lambda x: base_fun(x)))
+    base_jit = jax.jit(jax.vmap(lambda x: base_fun(x)))
+
+    def base_batch(xs):  # in chunks of 8 rows, so a growing row count compiles nothing new
+        pad = -len(xs) % 8
+        full = np.concatenate([xs, np.repeat(xs[-1:], pad, axis=0)]) if pad else xs
+        return np.concatenate([np.asarray(base_jit(full[i:i + 8]))
+                               for i in range(0, len(full), 8)])[:len(xs)]
     mp = mass_properties(model.aircraft)
     if dataset is not None and len(dataset.usable):
         ok = dataset.usable
@@ -366,13 +382,14 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     gaps = np.diff(np.unique(speeds))
     support = speed_support or (0.9 * float(gaps.min()) if gaps.size else 0.1 * width[0])
     current = model
+    refined: TrimModel | None = None  # one corrected model, its arrays updated each round
     rounds: list[RoundSummary] = []
     record: dict = {}
     status, message = "stalled", ""
 
     def fit():
         """Discrepancy on every usable row but the verifying ones; the model it gives."""
-        nonlocal record
+        nonlocal record, refined
         keep = {t.verified for t in tracks if t.state == "holds" and t.verified is not None}
         use = [i for i in range(len(rows.x)) if rows.status[i] == "ok" and i not in keep]
         if not use:
@@ -381,10 +398,13 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         xs = rows.x[use]
         resid = rows.y[use] - np.asarray(base_batch(xs))
         disc, record = fit_discrepancy(xs, resid, lo, width, y_scale, length, support)
-        fun = Refined(base_fun, disc, names)
-        m = TrimModel(model.name, fun, names, dict(model.box), model.aircraft)
-        m.spread = model.spread
-        return m, tuple(use)
+        # padded to a fixed number of rows, the corrected model compiles once for the whole
+        # loop: later rounds only hand the solvers new arrays (TrimModel.update)
+        fun = Refined(base_fun, disc.padded(_capacity(budget, len(use))), names)
+        if refined is None or not refined.update(fun):
+            refined = TrimModel(model.name, fun, names, dict(model.box), model.aircraft)
+            refined.spread = model.spread
+        return refined, tuple(use)
 
     for rnd in range(max_rounds):
         t0 = time.perf_counter()
@@ -395,9 +415,9 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         if maps is not None and maps < MAPS_PER_ROUND:
             status = "stopped"
             message = (f"this process has {maps} memory maps left of the kernel's "
-                       "vm.max_map_count, fewer than a round needs (each round compiles the "
-                       f"corrected model, about {MAPS_PER_ROUND}); run refine in a fresh process "
-                       "(the CLI: one refine per run)")
+                       f"vm.max_map_count, fewer than a round may need ({MAPS_PER_ROUND}, when "
+                       "it compiles the corrected model); run refine in a fresh process (the "
+                       "CLI: one refine per run)")
             break
         left = budget - len(rows.x)
         if left <= 0:

@@ -37,7 +37,6 @@ import numpy as np
 
 from vtol_aero.files import write_text
 
-from .bridge import jax_function
 from .model import TrimModel
 from .problems import solve_trim
 
@@ -171,7 +170,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     speed = ca.sqrt(u**2 + w**2 + 1e-6)
     gam = ca.atan2(w, u + _EPS)
     inputs = ca.vertcat(speed, ctl[0], ctl[1], ctl[1], ctl[2], ctl[2], ctl[3], ctl[4])  # (8, n)
-    f = jax_function(model.fun, 8, batch=n, name=f"{model.name}_transition")
+    f = model.casadi(f"{model.name}_transition", batch=n)
     y = ca.reshape(f(ca.vec(inputs)), len(model.outputs), n)
     o = {k: y[i, :] for i, k in enumerate(model.outputs)}
     lift, drag = o["CL"] * qs, o["CD"] * qs

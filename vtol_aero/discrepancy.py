@@ -66,7 +66,27 @@ class Discrepancy(eqx.Module):
 
     @property
     def rows(self) -> int:
-        return int(self.centres.shape[0])
+        """Refine rows it interpolates (padding rows, see :meth:`padded`, not counted)."""
+        return int(np.sum(np.any(np.asarray(self.inv) != 0, axis=1)))
+
+    def padded(self, capacity: int) -> Discrepancy:
+        """The same function with its arrays padded to ``capacity`` rows: a padding row has zero
+        weight and zero inverse lengths, so it adds exactly nothing (nor to any derivative). A
+        compiled program that takes the arrays as arguments then serves every discrepancy of up
+        to ``capacity`` rows without compiling again. More rows than ``capacity``: unchanged."""
+        n = int(self.centres.shape[0])
+        if n >= capacity:
+            return self
+        pad = ((0, int(capacity) - n), (0, 0))
+        return Discrepancy(jnp.pad(self.centres, pad), jnp.pad(self.inv, pad),
+                           jnp.pad(self.weights, pad), self.y_scale)
+
+    def unpadded(self) -> Discrepancy:
+        """Without the padding rows of :meth:`padded` (what is saved)."""
+        real = np.flatnonzero(np.any(np.asarray(self.inv) != 0, axis=1))
+        if len(real) == self.centres.shape[0]:
+            return self
+        return Discrepancy(self.centres[real], self.inv[real], self.weights[real], self.y_scale)
 
 
 class Refined(eqx.Module):
@@ -89,6 +109,18 @@ class Refined(eqx.Module):
 
     def physics(self):
         return self.base.physics() if hasattr(self.base, "physics") else None
+
+    def split(self):
+        """``(f, p)`` with ``f(x, p) == self(x)``: the model as a function of its discrepancy's
+        arrays ``p`` (the base stays a constant of ``f``). A program compiled from ``f`` takes
+        ``p`` as an argument, so a discrepancy of the same shapes needs no new compile."""
+        arrays, static = eqx.partition(self.discrepancy, eqx.is_array)
+        base = self.base
+
+        def f(x, p):
+            return base(x) + eqx.combine(p, static)(x)
+
+        return f, arrays
 
     def batch(self, x):
         import jax
@@ -194,6 +226,7 @@ def save_refined(folder, base_folder, disc: Discrepancy, outputs, extra: dict | 
 
     folder, base_folder = Path(folder), Path(base_folder)
     check_outputs([folder], force=overwrite, flag="--force (API: overwrite=True)", folders=True)
+    disc = disc.unpadded()
     arrays = {k: np.asarray(getattr(disc, k)) for k in _ARRAYS}
     buf = io.BytesIO()
     np.savez(buf, **arrays)
