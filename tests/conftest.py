@@ -1,9 +1,47 @@
-"""Strict test settings (after equinox's conftest): float64, warnings are errors (pyproject)."""
+"""Strict test settings (after equinox's conftest): float64, warnings are errors (pyproject).
 
-import jax
-import pytest
+Compiled programs are shared through one JAX persistent compilation cache per test session, in a
+fresh temporary folder: every test process (pytest-xdist workers and the CLI subprocesses that
+tests start) inherits it through the environment, so the same model is compiled once, not once per
+process. A cache given by the caller (``JAX_COMPILATION_CACHE_DIR``) is used as it is."""
+
+import os
+import shutil
+import tempfile
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its configuration
+    _CACHE = tempfile.mkdtemp(prefix="vtol-aero-tests-jax-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    os.environ["VTOL_AERO_TESTS_OWN_CACHE"] = _CACHE  # the process that made it removes it
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")))
+
+
+def pytest_xdist_auto_num_workers(config):
+    """'-n auto': the cores this process may use (its affinity mask, and a cgroup CPU quota where
+    one is set, as in a container), at most 4: the suite's tests are few and long."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        quota, period = open("/sys/fs/cgroup/cpu.max").read().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, int(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return max(1, min(4, cores or 1))
+
+
+def pytest_unconfigure(config):
+    own = os.environ.get("VTOL_AERO_TESTS_OWN_CACHE")
+    if own and not hasattr(config, "workerinput"):  # the controller, not an xdist worker
+        shutil.rmtree(own, ignore_errors=True)
 
 import vtol_aero  # noqa: E402
 
@@ -26,3 +64,31 @@ def wing_dict(span, chord=1.0, panels_chord=12, panels_span=20, spacing="cosine"
                      "panels_span": panels_span, "spacing_span": spacing,
                      "airfoil": {"camber": 0.0}, "section": sections}],
     }
+
+
+# an analytic point-mass aircraft as a trim model's function (tests/test_refine.py says more)
+OUT = ("CL", "CD", "Cm", "power")
+BOX = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (4000.0, 10000.0),
+       "rpm_port": (4000.0, 10000.0), "tilt_star_deg": (0.0, 110.0),
+       "tilt_port_deg": (0.0, 110.0), "elevator_deg": (-15.0, 15.0),
+       "rpm_hover": (0.0, 6000.0)}
+
+
+def toy(slope, a0, cd0, cm0, power):
+    """Outputs (CL, CD, Cm on q_ref = 551.25 Pa, S = 0.9 m^2, c = 0.3 m; power [W])."""
+    qs_ref = 0.5 * 1.225 * 30.0**2 * 0.9
+
+    def f(x):
+        v, a = x[0], jnp.deg2rad(x[1])
+        n_t, tau = 0.5 * (x[2] + x[3]) / 1000, jnp.deg2rad(0.5 * (x[4] + x[5]))
+        d, n_h = jnp.deg2rad(x[6]), x[7] / 1000
+        qs = 0.5 * 1.225 * v**2 * 0.9
+        t, h = 2 * 1.2 * n_t**2, 4 * 1.5 * n_h**2  # [N]
+        clw = slope * (a + a0)
+        lift = qs * clw + t * jnp.sin(a + tau) + h * jnp.cos(a)
+        drag = qs * (cd0 + 0.05 * clw**2) - t * jnp.cos(a + tau) + h * jnp.sin(a)
+        cm = qs * (cm0 - 0.6 * a + 1.2 * d) / qs_ref
+        p = power * 5.0 * (2 * n_t**3 + 4 * n_h**3)
+        return jnp.stack([lift / qs_ref, drag / qs_ref, cm, p])
+
+    return f

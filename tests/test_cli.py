@@ -77,3 +77,30 @@ def test_every_command_has_help_with_examples_and_docs_cli_md_is_current():
     doc = Path(__file__).parent.parent / "docs" / "cli.md"
     assert doc.read_text().strip() == cli_reference().strip(), (
         "docs/cli.md is stale: python -m vtol_aero.cli --markdown > docs/cli.md")
+
+
+def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, monkeypatch):
+    # the second run of a command reads its compiled model from the user's cache folder: the
+    # folder gets JAX's entries, and the run that compiles from it gives bit-identical numbers;
+    # VTOL_AERO_CACHE=off makes no folder
+    import os
+
+    from vtol_aero.cli import compile_cache
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "off"))
+    monkeypatch.setenv("VTOL_AERO_CACHE", "off")
+    assert compile_cache() is None and not (tmp_path / "off").exists()
+    env = {k: v for k, v in os.environ.items() if k != "VTOL_AERO_CACHE"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "on")
+    args = CLI + ["evaluate", "--speed", "30", "--alpha-deg", "3", "--rpm", "tilt=6000", "--json"]
+
+    def evaluate():
+        r = subprocess.run(args, capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)
+
+    first = evaluate()
+    entries = sorted((tmp_path / "on" / "vtol-aero" / "jax").iterdir())
+    assert entries
+    assert evaluate() == first

@@ -48,7 +48,8 @@ def test_mirrored_inputs_flip_lateral_loads(default_model):
     np.testing.assert_allclose(cb[[2, 3, 5]], -ca[[2, 3, 5]], rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("where", list(POINTS))
+@pytest.mark.parametrize("where", [  # one point in the fast tier, the others in the slow one
+    pytest.param(w, marks=() if w == "transition" else pytest.mark.slow) for w in POINTS])
 def test_gradients_of_every_output_match_finite_differences(default_model, where):
     f = paper_function(default_model)  # CL CD CY Cl Cm Cn (on q_ref) and power
     x0 = np.array(POINTS[where])

@@ -60,6 +60,7 @@ def test_plain_wing_lift_follows_lifting_line_with_viscous_slope():
     assert float(diag.decamber_residual) < 1e-6
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_edgewise_flow_gives_inplane_force_and_hub_moment(ref, default_model):
     kw = dict(speed=20.0, alpha_deg=4.0, rpm={"tilt": 7000.0}, tilt_deg={"tilt": 45.0})
     loads, diag = ref.evaluate(**kw)
@@ -75,6 +76,7 @@ def test_edgewise_flow_gives_inplane_force_and_hub_moment(ref, default_model):
     assert np.linalg.norm(np.asarray(diag.rotor_hub_moment[star])) > 1e-3
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_edgewise_speed_raises_thrust_at_fixed_rpm(ref):
     # Translational lift: at constant RPM and collective, thrust grows with edgewise speed at
     # moderate advance ratio (Leishman, ch. 2-3): the reference shows it, the low-fidelity
@@ -86,11 +88,13 @@ def test_edgewise_speed_raises_thrust_at_fixed_rpm(ref):
     assert t[1] > t[0] * 1.02 and t[2] > t[1]
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_hover_rotor_wake_gives_download_on_booms(ref):
     loads, diag = ref.evaluate(speed=0.0, rpm={"hover": 4500.0})
     assert float(diag.body_force[2]) < -1.0  # N, downward on the booms under the rotors
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_reference_differs_from_lowfi_in_cruise_by_paper_sized_amounts(ref, default_model):
     # cruise at the low-fidelity trim point (docs/default_aircraft.md): the paper reports BLOFI
     # within 5-10 % of its reference away from stall

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import BOX, OUT, toy
 
 import trim
 from trim.refine import CHECKPOINT, load_checkpoint, refine
@@ -25,34 +26,9 @@ from vtol_aero.aircraft import load_aircraft
 from vtol_aero.discrepancy import fit_discrepancy
 from vtol_aero.oracle import OracleResult
 
-OUT = ("CL", "CD", "Cm", "power")
-BOX = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (4000.0, 10000.0),
-       "rpm_port": (4000.0, 10000.0), "tilt_star_deg": (0.0, 110.0),
-       "tilt_port_deg": (0.0, 110.0), "elevator_deg": (-15.0, 15.0),
-       "rpm_hover": (0.0, 6000.0)}
 BASE = dict(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0)
 TRUTH = dict(slope=4.0, a0=0.04, cd0=0.036, cm0=0.024, power=1.08)
 SPEEDS = [0.0, 15.0, 30.0, 45.0]
-
-
-def toy(slope, a0, cd0, cm0, power):
-    """Outputs (CL, CD, Cm on q_ref = 551.25 Pa, S = 0.9 m^2, c = 0.3 m; power [W])."""
-    qs_ref = 0.5 * 1.225 * 30.0**2 * 0.9
-
-    def f(x):
-        v, a = x[0], jnp.deg2rad(x[1])
-        n_t, tau = 0.5 * (x[2] + x[3]) / 1000, jnp.deg2rad(0.5 * (x[4] + x[5]))
-        d, n_h = jnp.deg2rad(x[6]), x[7] / 1000
-        qs = 0.5 * 1.225 * v**2 * 0.9
-        t, h = 2 * 1.2 * n_t**2, 4 * 1.5 * n_h**2  # [N]
-        clw = slope * (a + a0)
-        lift = qs * clw + t * jnp.sin(a + tau) + h * jnp.cos(a)
-        drag = qs * (cd0 + 0.05 * clw**2) - t * jnp.cos(a + tau) + h * jnp.sin(a)
-        cm = qs * (cm0 - 0.6 * a + 1.2 * d) / qs_ref
-        p = power * 5.0 * (2 * n_t**3 + 4 * n_h**3)
-        return jnp.stack([lift / qs_ref, drag / qs_ref, cm, p])
-
-    return f
 
 
 class ToyOracle:

@@ -30,7 +30,8 @@ def _loss(sur, x, y):
     return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2)
 
 
-@pytest.mark.parametrize("kind", ["ann", "piml-a", "piml-b"])
+@pytest.mark.parametrize("kind", ["ann", pytest.param("piml-a", marks=pytest.mark.slow),
+                                  pytest.param("piml-b", marks=pytest.mark.slow)])
 def test_gradient_through_the_physics_matches_finite_differences(default_model, data, kind):
     x, y = data
     cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
@@ -50,7 +51,8 @@ def test_gradient_through_the_physics_matches_finite_differences(default_model, 
 
 # PIML-B can move only what the induced velocities reach (the blown wing; not the solver's power),
 # so its loss falls little: the paper's finding that PIML-B stays close to the low-fidelity model
-@pytest.mark.parametrize("kind, factor", [("ann", 0.7), ("piml-b", 0.999), ("piml-a", 0.7)])
+@pytest.mark.parametrize("kind, factor", [
+    ("ann", 0.7), pytest.param("piml-b", 0.999, marks=pytest.mark.slow), ("piml-a", 0.7)])
 def test_training_reduces_the_loss(default_model, data, kind, factor):
     x, y = data
     cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
@@ -63,7 +65,8 @@ def test_training_reduces_the_loss(default_model, data, kind, factor):
         assert np.all(rmse(sur, x, y) < rmse(sur0, x, y))
 
 
-@pytest.mark.parametrize("kind", ["lowfi", "ann", "piml-a", "piml-b"])
+@pytest.mark.parametrize("kind", ["lowfi", "ann", pytest.param("piml-a", marks=pytest.mark.slow),
+                                  pytest.param("piml-b", marks=pytest.mark.slow)])
 def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
     x, y = data
     cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
@@ -71,8 +74,7 @@ def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
                       tc=TrainConfig(steps=3, pretrain_steps=3, pretrain_points=16))
     save_model(sur, tmp_path / kind, hist)
     back = load_model(tmp_path / kind)
-    np.testing.assert_array_equal(np.asarray(jax.vmap(sur)(x[:5])),
-                                  np.asarray(jax.vmap(back)(x[:5])))
+    np.testing.assert_array_equal(np.asarray(sur.batch(x[:5])), np.asarray(back.batch(x[:5])))
 
 
 def test_bad_model_files_are_refused(tmp_path, default_model, data):

@@ -158,6 +158,7 @@ def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
         assert math.isnan(lo) or lo <= hi
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_elastic_corridor_agrees_with_plain_ipopt_and_with_worker_processes(lowfi, tmp_path):
     # the reference is IPOPT on the plain equality-constrained NLP (restoration phase and all):
     # the elastic form must find the same cells feasible, at no more power (the problem is not
@@ -202,6 +203,24 @@ def test_cli_trim_json_re_evaluates_to_balance(tmp_path, capsys):
     assert abs(ev["forces_wind_N"]["drag"]) < 1e-3 and abs(ev["moments_body_N_m"]["pitch"]) < 1e-3
 
 
+def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constraints():
+    # the fast tier's transition: the same NLP on a model that compiles in a second (the point-
+    # mass aircraft of tests/test_refine.py); defects are recomputed from the model's outputs
+    from conftest import BOX, OUT, toy
+
+    from trim import transition
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    r = transition(model, v_final=30.0, nodes=10)
+    assert r.ok, r.message
+    assert r.defects < 1e-5 and r.max_accel_g <= 0.3 + 1e-6
+    assert abs(r.u[0]) < 1e-9 and abs(r.u[-1] - 30.0) < 1e-6
+    assert np.all(np.abs(r.h) <= 2.0 + 1e-6) and r.inputs[-1, 7] < 1e-6
+    assert r.duration_s > 30.0 / (0.3 * G) - 1e-6
+
+
+@pytest.mark.slow  # the fast tier solves the same NLP on an analytic aircraft (above)
 def test_transition_satisfies_dynamics_and_constraints(lowfi):
     from trim import transition
 
@@ -264,6 +283,7 @@ def test_asymmetric_trim_balances_lateral_loads(lowfi):
     assert r.power_W <= sym.power_W * (1 + 1e-4)
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_cli_transition_from_a_corridor_guess_writes_plot_and_csv(tmp_path, capsys):
     out = tmp_path / "tr.png"
     code = main(["transition", "--final-speed", "20", "--nodes", "10", "--json", "-o", str(out)])

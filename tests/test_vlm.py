@@ -37,6 +37,7 @@ def test_rectangular_wing_lift_slope_matches_avl(aspect, avl):
     assert a < a0 / (np.sqrt(1 + k**2) + k)
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same module
 def test_lift_slope_converges_with_mesh():
     # successive refinements must change CL_alpha by shrinking amounts (a convergent method)
     values = [_cl_alpha(_model(wing_dict(span=6.0, panels_chord=n, panels_span=2 * n)))

@@ -11,8 +11,10 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -1052,8 +1054,34 @@ def cli_reference() -> str:
     return "\n".join(lines)
 
 
+def compile_cache() -> str | None:
+    """Keep compiled programs between runs, so the second ``vtol-aero trim`` of a model does not
+    compile it again: JAX's persistent compilation cache in ``$XDG_CACHE_HOME/vtol-aero/jax``
+    (``~/.cache/vtol-aero/jax``), at most 2 GB, oldest entries dropped first. A folder given in
+    ``JAX_COMPILATION_CACHE_DIR`` is used instead; ``VTOL_AERO_CACHE=off`` turns the cache off.
+    The folder is set in the environment too, so worker processes share it. Returns the folder
+    used (None: off, or the folder cannot be made)."""
+    import jax
+
+    if os.environ.get("VTOL_AERO_CACHE", "").lower() in ("off", "0", "no", "false"):
+        return None
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if not folder:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        folder = str(Path(base) / "vtol-aero" / "jax")
+        try:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+        except OSError:  # a read-only home: run without the cache, as before
+            return None
+        jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    jax.config.update("jax_compilation_cache_dir", folder)
+    return folder
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    compile_cache()
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what made this run (demo records it)
     try:
         with warnings.catch_warnings(record=True) as caught:

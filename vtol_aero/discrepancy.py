@@ -123,9 +123,9 @@ class Refined(eqx.Module):
         return f, arrays
 
     def batch(self, x):
-        import jax
+        from .surrogates import batched
 
-        return jax.vmap(self)(jnp.asarray(x, dtype=float))
+        return batched(self, jnp.asarray(x, dtype=float))
 
 
 def _k(a, c, inv, xp=jnp):

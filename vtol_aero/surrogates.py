@@ -149,7 +149,16 @@ class Surrogate(eqx.Module):
         return jax.tree.map(lambda _: False, self)
 
     def batch(self, x):
-        return jax.vmap(self)(jnp.asarray(x, dtype=float))
+        """Outputs at rows x (m, 8), in one compiled call."""
+        return batched(self, jnp.asarray(x, dtype=float))
+
+
+@eqx.filter_jit
+def batched(model, x):
+    """``vmap(model)(x)`` compiled once per model structure and row count; its arrays are
+    arguments. (Run eagerly, vmap dispatches the physics op by op: the low-fidelity model took
+    13.6 s for 5 rows that way, against 2.7 s to compile and 5 ms to run.)"""
+    return jax.vmap(model)(x)
 
 
 class LowFiSurrogate(Surrogate):
