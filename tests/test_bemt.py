@@ -47,7 +47,7 @@ def test_stopped_rotor_gives_zero_loads_with_finite_gradients():
             sol = solve_rotor(p, x[0], x[1], AIR)
             return jnp.stack([sol.thrust, sol.torque, sol.va_mean, sol.vt_mean])
 
-        g = jax.jacfwd(f)(jnp.array([0.0, v]))
+        g = jax.jit(jax.jacfwd(f))(jnp.array([0.0, v]))  # compiled: eagerly, op by op, 10x slower
         assert np.all(np.isfinite(g))
 
 
@@ -61,6 +61,7 @@ def test_stopped_rotor_gives_zero_loads_with_finite_gradients():
 def test_gradients_match_finite_differences(omega, v_axial):
     p = build_rotor_params(_rotor())
 
+    @jax.jit  # compiled once: run eagerly, the solver is dispatched op by op
     def f(x):  # scaled inputs so that the finite-difference step suits both
         s = solve_rotor(p, 100.0 * x[0], 10.0 * x[1], AIR)
         return jnp.stack([s.thrust, s.torque, s.va_mean, s.vt_mean])

@@ -42,6 +42,7 @@ def test_gradient_through_the_physics_matches_finite_differences(default_model, 
     direction = jax.tree.unflatten(treedef, [jnp.asarray(rng.normal(size=np.shape(p)))
                                              for p in leaves])
 
+    @jax.jit  # compiled once: run eagerly, the physics is dispatched op by op
     def f(eps):  # loss along a random direction in parameter space
         p = jax.tree.map(lambda a, d: a + eps * d, params, direction)
         return _loss(eqx.combine(p, static), jnp.asarray(x[:4]), jnp.asarray(y[:4]))

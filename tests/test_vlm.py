@@ -20,7 +20,7 @@ def _cl_alpha(model):
         op = model.operating_point(speed=10.0)._replace(alpha=alpha)
         return model(op).coefficients[0]
 
-    return float(jax.grad(cl)(0.0))
+    return float(jax.jit(jax.grad(cl))(0.0))  # compiled: eagerly, op by op, it is slower
 
 
 @pytest.mark.parametrize(
