@@ -308,7 +308,7 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
 
 def rmse(sur: Surrogate, x, y) -> np.ndarray:
     """Root-mean-square error per output on rows x, y."""
-    pred = np.asarray(jax.jit(jax.vmap(sur))(jnp.asarray(x, dtype=float)))
+    pred = np.asarray(sur.batch(x))  # compiled once per model structure, not per call
     return np.sqrt(np.mean((pred - np.asarray(y)) ** 2, axis=0))
 
 
