@@ -237,13 +237,13 @@ def test_transition_satisfies_dynamics_and_constraints(lowfi):
 
 
 @pytest.mark.slow
-def test_sweep_on_dask_matches_local_processes():
+def test_sweep_on_dask_matches_this_process():
     from dask.distributed import Client, LocalCluster
 
     from trim.sweep import sweep
 
     grid = {"mass": [24.0, 26.0]}
-    local = sweep(grid, speeds=[30.0], workers=2, progress=False)
+    local = sweep(grid, speeds=[30.0], workers=1, progress=False)  # in this process
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
         remote = sweep(grid, speeds=[30.0], client=client, progress=False)
@@ -253,8 +253,61 @@ def test_sweep_on_dask_matches_local_processes():
         assert a["power_W"] == pytest.approx(b["power_W"], rel=1e-9)
     # heavier aircraft, more power (hand arithmetic: induced + profile power rise with weight)
     assert local[1]["power_W"] > local[0]["power_W"]
-    bad = sweep({"wing_span_scale": [1.0]}, speeds=[30.0], model="/nonexistent", progress=False)
+    bad = sweep({"mass": [25.0]}, speeds=[30.0], model="/nonexistent", progress=False)
     assert bad[0]["status"] == "error" and "nonexistent" in bad[0]["message"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--param", "surface.wingx.span_scale=1"], "no surface named 'wingx'"),
+    (["--param", "mass=heavy"], "comma-separated numbers"),
+    (["--param", "mass"], "PATH=VALUES"),
+    (["--param", "mass=20", "--param", "mass.mass=25"], "given twice"),
+    (["--param", "surface.wing.chord_scale=-1,1"], "positive"),
+    (["--model", "/nonexistent", "--param", "surface.wing.span_scale=1.1"],
+     "does not know geometry"),
+])
+def test_sweep_refuses_bad_parameters_before_any_work(args, words, tmp_path, capsys):
+    out = tmp_path / "s.csv"
+    assert main(["sweep", *args, "-o", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_cli_sweep_of_mass_and_span_follows_momentum_and_lifting_line_theory(tmp_path, capsys):
+    out = tmp_path / "sweep.csv"
+    args = ["sweep", "--param", "mass=20,30", "--param", "surface.wing.span_scale=0.8,1.25",
+            "--speeds", "0,20", "-o", str(out), "--workers", "2", "--json", "--quiet"]
+    assert main(args) == 0
+    rows = json.loads(capsys.readouterr().out)
+    saved = csv_rows(out)  # the CSV holds what was printed
+    assert [(r["mass"], r["speed"], r["status"]) for r in saved] == [
+        (r["mass"], r["speed"], r["status"]) for r in rows]
+    assert [r["power_W"] for r in saved] == pytest.approx([r["power_W"] for r in rows],
+                                                          rel=1e-7)
+    assert (tmp_path / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+    assert len(rows) == 8 and all(r["status"] == "trimmed" for r in rows)
+    p = {(r["mass"], r["surface.wing.span_scale"], r["speed"]): r["power_W"] for r in rows}
+    for s in (0.8, 1.25):
+        # hover: ideal power T^1.5 / sqrt(2 rho A) at a constant figure of merit, so the power
+        # ratio is (30/20)^1.5 = 1.84 (the figure of merit drifts a little with thrust)
+        assert p[30.0, s, 0.0] / p[20.0, s, 0.0] == pytest.approx(1.5**1.5, rel=0.05)
+    for m in (20.0, 30.0):
+        # at 20 m/s induced drag ~ W^2 / (q pi b^2 e): a longer wing needs less power
+        assert p[m, 1.25, 20.0] < p[m, 0.8, 20.0]
+    assert main(args) == 2  # the files exist: refused without --force
+    assert "--force" in capsys.readouterr().err
+
+
+def csv_rows(path):
+    import csv
+
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    num = ("mass", "surface.wing.span_scale", "speed", "power_W", "alpha_deg", "rpm_tilt",
+           "tilt_deg", "elevator_deg", "rpm_hover")
+    return [{k: float(v) if k in num else v for k, v in r.items()} for r in rows]
 
 
 def test_trim_with_a_saved_surrogate_stays_in_its_training_box(tmp_path):

@@ -1,11 +1,12 @@
 """Design sweeps: trim over a grid of design parameters, on local processes or a Dask cluster.
 
-Parameters:
-- ``mass`` [kg] and ``cg_x`` [m] work with any model. They enter the trim NLP as parameters, so
-  one compiled solver serves the whole grid.
-- ``wing_span_scale`` works with the low-fidelity model only, the model that knows geometry. It
-  scales the wing's sections in y together with the reference area and span, and each value
-  builds (and compiles) its own model.
+A parameter is any number of the aircraft file, addressed by a path (see
+:mod:`vtol_aero.variants`): ``mass.mass``, ``mass.cg[0]``, ``surface.wing.span_scale``,
+``rotor.tilt.radius``, ``surface.htail.section[1].chord`` ...
+- The mass and the cg (``mass``, ``cg_x``, ``mass.cg[i]``) work with any model. They enter the
+  trim NLP as parameters, so one compiled solver serves the whole grid.
+- Every other number changes the aircraft, which only the low-fidelity model knows: each value
+  builds (and compiles) its own low-fidelity model. A surrogate is refused with the reason.
 
 Each grid point is one task; a task that fails becomes a row with ``status = "error"`` and the
 reason, never a failed sweep. The result is a tidy list of rows: one per (grid point, speed).
@@ -13,55 +14,80 @@ reason, never a failed sweep. The result is a tidy list of rows: one per (grid p
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 
 import numpy as np
 
-__all__ = ["sweep", "plot_sweep", "SWEEP_PARAMETERS"]
+from vtol_aero.variants import DesignPathError, canonical, design_value, trim_parameter
 
+__all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "SWEEP_PARAMETERS", "ROW_FIELDS"]
+
+# the short names (any path of the aircraft file works too)
 SWEEP_PARAMETERS = ("mass", "cg_x", "wing_span_scale")
-_CACHE: dict = {}  # per process: (model spec, geometry) -> TrimModel, so compilation happens once
+ROW_FIELDS = ("speed", "status", "power_W", "alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg",
+              "rpm_hover", "limit", "message")
+_CACHE: dict = {}  # per process: (model spec, aircraft, changes) -> TrimModel, compiled once
 
 
-def _aircraft(base: str, span_scale: float):
-    from vtol_aero.aircraft import load_aircraft
+def check_grid(grid: dict, model: str = "lowfi", aircraft: str = "default") -> dict:
+    """Validate a sweep's grid before any work: every path names a number of the aircraft file,
+    every value list is finite and non-empty, and a surrogate is asked only for mass and cg.
+    Returns the file's value at each path (derived scales 1). Raises ValueError with the fix."""
+    from vtol_aero.aircraft import read_aircraft_toml
 
-    ac = load_aircraft(base)
-    if span_scale == 1.0:
-        return ac
-    surfaces = []
-    for s in ac.surfaces:
-        if s.name == "wing":
-            secs = tuple(dataclasses.replace(sec, le=np.array([sec.le[0], sec.le[1] * span_scale,
-                                                               sec.le[2]]))
-                         for sec in s.sections)
-            s = dataclasses.replace(s, sections=secs)
-        surfaces.append(s)
-    ref = dataclasses.replace(ac.reference, area=ac.reference.area * span_scale,
-                              span=ac.reference.span * span_scale)
-    return dataclasses.replace(ac, surfaces=tuple(surfaces), reference=ref,
-                               name=f"{ac.name} (wing span x {span_scale:g})")
+    data, source, _ = read_aircraft_toml(aircraft)
+    if not grid:
+        raise ValueError("sweep: no parameter to sweep. Fix: give at least one, e.g. "
+                         "{'mass': [22, 25, 28]} (vtol-aero sweep --param mass=22:28:1).")
+    base = {}
+    for path, values in grid.items():
+        vals = np.asarray(values, dtype=float).ravel()
+        if vals.size == 0 or not np.isfinite(vals).all():
+            raise ValueError(f"sweep: parameter {path!r} has values {list(values)!r}; expected "
+                             "a non-empty list of finite numbers.")
+        base[path] = design_value(data, path)  # DesignPathError (a ValueError) names the fix
+        if model != "lowfi" and trim_parameter(path) is None:
+            raise DesignPathError(
+                f"sweep: parameter {path!r} changes the aircraft, and the model {model!r} is a "
+                "surrogate trained on one aircraft: it does not know geometry. Fix: sweep it with "
+                "--model lowfi, or sweep mass / cg (mass, cg_x, mass.cg[i]) with the surrogate.")
+    from vtol_aero.variants import aircraft_variant
+
+    for path, values in grid.items():  # a range that leaves the file's format fails here, not
+        if trim_parameter(path) is None:  # in a worker after minutes
+            for v in (min(values), max(values)):
+                aircraft_variant(aircraft, {path: float(v)})  # AircraftFileError names the fix
+    if len({canonical(p) for p in grid}) < len(grid):
+        raise ValueError(f"sweep: a parameter is given twice in {list(grid)} (short names "
+                         "included: mass = mass.mass). Fix: give each once.")
+    return base
 
 
-def _model(spec: str, aircraft: str, span_scale: float):
+def _model(spec: str, aircraft: str, changes: tuple):
+    from vtol_aero.variants import aircraft_variant
+
     from .model import TrimModel
 
-    key = (spec, aircraft, span_scale)
+    key = (spec, aircraft, changes)
     if key not in _CACHE:
         if spec == "lowfi":
-            _CACHE[key] = TrimModel.lowfi(_aircraft(aircraft, span_scale))
+            _CACHE[key] = TrimModel.lowfi(aircraft_variant(aircraft, dict(changes)))
         else:
-            if span_scale != 1.0:
-                raise ValueError("wing_span_scale needs the low-fidelity model (a surrogate "
-                                 "does not know geometry)")
+            if changes:
+                raise ValueError(f"{[c[0] for c in changes]} need the low-fidelity model (a "
+                                 "surrogate does not know geometry)")
             _CACHE[key] = TrimModel.load(spec, None if aircraft == "default" else aircraft)
     return _CACHE[key]
 
 
-def _task(job: dict) -> list[dict]:
-    """One grid point: trims at every speed. Runs in a worker process (or inline)."""
+def _task(job: dict) -> list[list[dict]]:
+    """Some grid points of one aircraft variant: trims at every speed, one list of rows per point.
+    Runs in a worker process (or inline)."""
+    return [_point({**job, "point": p}) for p in job["points"]]
+
+
+def _point(job: dict) -> list[dict]:
     import vtol_aero  # noqa: F401  (float64 in fresh workers)
 
     from .problems import solve_trim
@@ -69,23 +95,32 @@ def _task(job: dict) -> list[dict]:
     point = job["point"]
     rows = []
     try:
-        model = _model(job["model"], job["aircraft"], float(point.get("wing_span_scale", 1.0)))
+        changes = tuple((k, v) for k, v in point.items() if trim_parameter(k) is None)
+        model = _model(job["model"], job["aircraft"], changes)
         ac = model.aircraft
-        mass = float(point.get("mass", ac.mass.mass))
+        mass = float(ac.mass.mass)
         cg = np.array(ac.mass.cg, dtype=float)
-        if "cg_x" in point:
-            cg[0] = float(point["cg_x"])
+        for k, v in point.items():
+            which = trim_parameter(k)
+            if which == ("mass", None):
+                mass = float(v)
+            elif which is not None:
+                cg[which[1]] = float(v)
         for v in job["speeds"]:
             r = solve_trim(model, float(v), job["gamma"], mass=mass, cg=cg)
-            rows.append({**point, "speed": float(v), "status": r.status, "power_W": r.power_W,
+            # power only where there is a trim; an infeasible point keeps the controls of its
+            # least-violation point (the limit names what blocks it)
+            rows.append({**point, "speed": float(v), "status": r.status,
+                         "power_W": r.power_W if r.ok else math.nan,
                          "alpha_deg": float(r.inputs[1]), "rpm_tilt": float(r.inputs[2]),
                          "tilt_deg": float(r.inputs[4]), "elevator_deg": float(r.inputs[6]),
-                         "rpm_hover": float(r.inputs[7]), "message": r.message})
+                         "rpm_hover": float(r.inputs[7]), "limit": r.limit,
+                         "message": r.message})
     except Exception as exc:  # a failed point is a row of the table, not a failed sweep
         for v in job["speeds"]:
             rows.append({**point, "speed": float(v), "status": "error", "power_W": math.nan,
                          "alpha_deg": math.nan, "rpm_tilt": math.nan, "tilt_deg": math.nan,
-                         "elevator_deg": math.nan, "rpm_hover": math.nan,
+                         "elevator_deg": math.nan, "rpm_hover": math.nan, "limit": "",
                          "message": f"{type(exc).__name__}: {exc}"})
     return rows
 
@@ -93,7 +128,7 @@ def _task(job: dict) -> list[dict]:
 def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi",
           aircraft: str = "default", flight_path_angle: float = 0.0, workers: int = 1,
           client=None, progress: bool = True) -> list[dict]:
-    """Trim at ``speeds`` for every combination of ``grid`` ({parameter: values}).
+    """Trim at ``speeds`` for every combination of ``grid`` ({parameter path: values}).
 
     ``model`` is ``"lowfi"`` or a saved model folder. By default it runs in ``workers`` local
     processes (inline when 1); pass a ``dask.distributed.Client`` to run on its cluster instead.
@@ -101,62 +136,139 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
     """
     from tqdm.auto import tqdm
 
-    bad = [k for k in grid if k not in SWEEP_PARAMETERS]
-    if bad:
-        raise ValueError(f"sweep: unknown parameter {bad[0]!r}; expected some of "
-                         f"{list(SWEEP_PARAMETERS)}.")
+    check_grid(grid, str(model), str(aircraft))
     keys = list(grid)
     points = [dict(zip(keys, map(float, vals)))
               for vals in itertools.product(*(grid[k] for k in keys))]
-    jobs = [{"point": p, "speeds": [float(v) for v in speeds], "model": str(model),
-             "aircraft": str(aircraft), "gamma": float(flight_path_angle)} for p in points]
-    bar = tqdm(total=len(jobs), desc="sweep", disable=not progress)
-    results: list = [None] * len(jobs)
+    # a task is some points of one aircraft variant, so a variant is built and compiled once;
+    # a variant with many points (a mass sweep) is shared out among the processes. Every trim
+    # starts cold, so the numbers do not depend on how the points were shared out.
+    groups: dict = {}
+    for i, p in enumerate(points):
+        groups.setdefault(tuple((k, v) for k, v in p.items() if trim_parameter(k) is None),
+                          []).append(i)
+    share = max(1, len(client.nthreads()) if client is not None else int(workers))
+    tasks = []
+    for members in groups.values():
+        # about four tasks per process: the bar moves and the load evens out, while each
+        # process still compiles a variant once (its models are cached across tasks)
+        size = max(1, math.ceil(len(members) / (4 * max(1, share // len(groups)))))
+        tasks += [members[j:j + size] for j in range(0, len(members), size)]
+    jobs = [{"points": [points[i] for i in t], "speeds": [float(v) for v in speeds],
+             "model": str(model), "aircraft": str(aircraft), "gamma": float(flight_path_angle)}
+            for t in tasks]
+    bar = tqdm(total=len(points), desc="sweep", unit="point", disable=not progress)
+    results: list = [None] * len(points)
+
+    def keep(k, out):
+        for i, rows in zip(tasks[k], out):
+            results[i] = rows
+        bar.update(len(out))
+
     if client is not None:
         from dask.distributed import as_completed
 
         futures = client.map(_task, jobs, pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
+        index = {f.key: k for k, f in enumerate(futures)}
         for fut in as_completed(futures):
-            results[index[fut.key]] = fut.result()
-            bar.update()
-    elif workers > 1:
+            keep(index[fut.key], fut.result())
+    elif workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-            for i, rows in enumerate(ex.map(_task, jobs)):
-                results[i] = rows
-                bar.update()
+        with ProcessPoolExecutor(min(workers, len(jobs)),
+                                 mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_task, job): k for k, job in enumerate(jobs)}
+            for fut in as_completed(futs):
+                keep(futs[fut], fut.result())
     else:
-        for i, job in enumerate(jobs):
-            results[i] = _task(job)
-            bar.update()
+        for k, job in enumerate(jobs):
+            keep(k, _task(job))
     bar.close()
     return [row for rows in results for row in rows]
 
 
-def plot_sweep(rows: list[dict], parameter: str, path, speed=None):
-    """Trimmed power against one swept parameter, one line per speed (or one speed)."""
+def rows_to_csv(rows: list[dict], path) -> None:
+    """The sweep's rows as a CSV (written atomically): the swept parameters first, then
+    :data:`ROW_FIELDS`."""
+    import csv
+    import io
+
+    from vtol_aero.files import write_text
+
+    if not rows:
+        raise ValueError("rows_to_csv: no rows to write.")
+    cols = [k for k in rows[0] if k not in ROW_FIELDS] + list(ROW_FIELDS)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([f"{r[c]:.8g}" if isinstance(r[c], float) else r[c] for c in cols])
+    write_text(path, buf.getvalue())
+
+
+def plot_sweep(rows: list[dict], parameter: str, path, speed=None, title: str | None = None):
+    """Trimmed power against one swept parameter: a colour per speed, a line style per value of
+    any other swept parameter. Points without a trim go on a strip below, a row per speed, one
+    marker shape per limit that blocks them (named in its legend); failed solves and errors are
+    marked as such."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     from vtol_aero.files import save_figure
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    if not rows:
+        raise ValueError("plot_sweep: no rows to plot.")
+    if parameter not in rows[0]:
+        raise ValueError(f"plot_sweep: {parameter!r} is not a column of the rows; expected one "
+                         f"of {[k for k in rows[0] if k not in ROW_FIELDS]}.")
+    others = [k for k in rows[0] if k not in ROW_FIELDS and k != parameter]
+    combos = sorted({tuple(r[k] for k in others) for r in rows})
     speeds = sorted({r["speed"] for r in rows}) if speed is None else [speed]
-    for v in speeds:
-        sel = [r for r in rows if r["speed"] == v]
-        xs = [r[parameter] for r in sel]
-        ys = [r["power_W"] if r["status"] == "trimmed" else math.nan for r in sel]
-        order = np.argsort(xs)
-        ax.plot(np.asarray(xs)[order], np.asarray(ys)[order] / 1000.0, "o-", label=f"{v:g} m/s")
-    ax.set_xlabel(parameter)
+    colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, max(len(speeds), 1)))
+    styles = ["-", "--", ":", "-."]
+    shapes = ["x", "+", "^", "v", "s", "D", "*", "1", "2", "3"]
+    reasons: dict[str, str] = {}  # limit text -> marker
+    blocked = [r for r in rows if r["status"] != "trimmed" and r["speed"] in speeds]
+    if blocked:  # a strip below the plot: which points have no trim, and why
+        fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 5.4), sharex=True, layout="constrained",
+                                     gridspec_kw={"height_ratios": [5, 1.2]})
+    else:
+        fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    for i, v in enumerate(speeds):
+        for j, combo in enumerate(combos):
+            sel = [r for r in rows if r["speed"] == v and tuple(r[k] for k in others) == combo]
+            sel.sort(key=lambda r: r[parameter])
+            xs = np.array([r[parameter] for r in sel])
+            ys = np.array([r["power_W"] if r["status"] == "trimmed" else math.nan for r in sel])
+            label = f"{v:g} m/s" + "".join(f", {k} = {c:g}" for k, c in zip(others, combo))
+            ax.plot(xs, ys / 1000.0, styles[j % len(styles)], marker="o", ms=3,
+                    color=colours[i], label=label)
+            for r in sel:
+                if r["status"] == "trimmed":
+                    continue
+                why = (f"no trim: {r['limit']}" if r["status"] == "infeasible" and r["limit"]
+                       else f"{r['status']} (see the CSV's message)")
+                mk = reasons.setdefault(why, shapes[len(reasons) % len(shapes)])
+                bx.plot([r[parameter]], [i + 0.25 * (j - (len(combos) - 1) / 2)], mk,
+                        color=colours[i], ms=6)
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], ls="", marker=mk, color="k", label=why)
+                for why, mk in reasons.items()]
+    ax.legend(handles=handles, fontsize=7, loc="best")
     ax.set_ylabel("trimmed shaft power [kW]")
+    ax.set_title(title or f"trimmed power against {parameter}", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    last = ax
+    if blocked:
+        bx.set_yticks(range(len(speeds)), [f"{v:g} m/s" for v in speeds], fontsize=7)
+        bx.set_ylim(-0.7, len(speeds) - 0.3)
+        bx.grid(alpha=0.3)
+        bx.set_ylabel("no trim", fontsize=8)
+        last = bx
+    last.set_xlabel(parameter)
     save_figure(fig, path, dpi=120)
     plt.close(fig)

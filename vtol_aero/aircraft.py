@@ -31,6 +31,7 @@ __all__ = [
     "Rotor",
     "Aircraft",
     "load_aircraft",
+    "read_aircraft_toml",
     "parse_aircraft",
     "DEFAULT_AIRCRAFT",
 ]
@@ -617,15 +618,10 @@ def parse_aircraft(data: dict, source: str = "<memory>", sha256: str = "") -> Ai
     )
 
 
-def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
-    """Read and validate an aircraft file; ``"default"`` gives the embedded 6-rotor tilt-rotor.
-
-    Raises
-    ------
-    AircraftFileError
-        If the file is missing, is not valid TOML, or breaks the format; the message names the
-        file, the key and the fix.
-    """
+def read_aircraft_toml(path: str | Path = DEFAULT_AIRCRAFT) -> tuple[dict, str, str]:
+    """The aircraft file read into a dict, not yet validated: ``(data, source, sha256)``.
+    ``"default"`` reads the embedded aircraft. Raises :class:`AircraftFileError` for a missing
+    file or bad TOML."""
     if str(path) == DEFAULT_AIRCRAFT:
         raw = resources.files("vtol_aero").joinpath("data/default_aircraft.toml").read_bytes()
         source = "default"
@@ -645,4 +641,17 @@ def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
         raise AircraftFileError(f"{source}: tables or arrays nested too deeply to read. Fix: "
                                 "an aircraft file nests a few levels at most; check the "
                                 "file.") from None
-    return parse_aircraft(data, source=source, sha256=hashlib.sha256(raw).hexdigest())
+    return data, source, hashlib.sha256(raw).hexdigest()
+
+
+def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
+    """Read and validate an aircraft file; ``"default"`` gives the embedded 6-rotor tilt-rotor.
+
+    Raises
+    ------
+    AircraftFileError
+        If the file is missing, is not valid TOML, or breaks the format; the message names the
+        file, the key and the fix.
+    """
+    data, source, sha256 = read_aircraft_toml(path)
+    return parse_aircraft(data, source=source, sha256=sha256)

@@ -1,5 +1,6 @@
 """Command line: ``vtol-aero demo``, ``evaluate``, ``view``, ``data generate|check``, ``train``,
-``evaluate-model``, ``trim``, ``corridor`` and ``transition`` (``vtol-aero COMMAND --help``).
+``evaluate-model``, ``trim``, ``corridor``, ``sweep``, ``transition``, ``verify`` and ``refine``
+(``vtol-aero COMMAND --help``).
 
 User errors (a bad aircraft file, a bad operating point) print one line and exit with status 2;
 they never print a traceback.
@@ -22,9 +23,11 @@ from .aircraft import AircraftFileError, GeometryWarning
 from .data import DataError, ModelFileError
 from .files import OutputError, check_outputs, replace_folder, staging_folder, write_text
 from .model import COEFFICIENTS, InputError, LowFidelityModel, PrecisionError, validity_notes
+from .variants import trim_parameter
 
 MAX_CORRIDOR_CELLS = 50_000
 MAX_TRANSITION_NODES = 1000
+MAX_SWEEP_TRIMS = 100_000
 # the transition NLP's memory grows about linearly with the nodes: 36 GB asked for 100000 nodes
 # (measured, issue 11), so about 0.36 MB a node
 TRANSITION_BYTES_PER_NODE = 360e3
@@ -89,6 +92,20 @@ EPILOG_CORRIDOR = """examples:
   vtol-aero corridor --speeds 0:45:5 --tilts 0:110:10 -o corridor.png
   vtol-aero corridor --model models/piml-a --speeds 0:45:1 --tilts 0:110:2 -o corridor.png
   vtol-aero corridor --no-hover-rotors -o wingborne.png
+"""
+
+EPILOG_SWEEP = """examples:
+  vtol-aero sweep --param mass=20:30:0.5 --speeds 0,20,35 -o mass.csv
+  vtol-aero sweep --param surface.wing.span_scale=0.8:1.2:0.05 --speeds 20,30,40 -o span.csv
+  vtol-aero sweep --param rotor.tilt.radius=0.15:0.22:0.01 --param mass=22,25 -o radius.csv
+  vtol-aero sweep --model models/piml-a --param cg_x=0.12:0.22:0.01 --workers 2 -o cg.csv
+  vtol-aero sweep --param mass=20:30:1 --scheduler tcp://10.0.0.5:8786 -o mass.csv
+
+Parameters are paths into the aircraft file (docs/sweeps.md): mass (mass.mass), cg_x
+(mass.cg[0]), reference.area, air.density, surface.NAME.span_scale | chord_scale |
+twist_offset_deg, surface.NAME.section[I].chord, rotor.NAME_OR_GROUP.radius | pitch_offset_deg
+| diameter | hub[I], ... Mass and cg work with any model; the rest change the aircraft and need
+--model lowfi (each value compiles its own model, about 10 s).
 """
 
 EPILOG_TRANSITION = """examples:
@@ -621,6 +638,88 @@ def _workers(text):
     return n
 
 
+def _values(text, what):
+    """LO:HI:STEP or comma-separated numbers."""
+    return list(_grid(text, what)) if ":" in text else _floats(text, what)
+
+
+def cmd_sweep(args) -> int:
+    from trim.sweep import check_grid, plot_sweep, rows_to_csv, sweep
+
+    grid = {}
+    for item in args.param:
+        path, sep, vals = item.partition("=")
+        if not sep or not path.strip() or not vals.strip():
+            raise InputError(f"--param {item!r}: expected PATH=VALUES, e.g. --param mass=20:30:1 "
+                             "or --param surface.wing.span_scale=0.9,1.0,1.1.")
+        grid[path.strip()] = _values(vals, f"param {path.strip()}")
+    speeds = _floats(args.speeds, "speeds")
+    n_points = math.prod(len(v) for v in grid.values())
+    if n_points * len(speeds) > MAX_SWEEP_TRIMS:
+        raise InputError(f"--param ... --speeds {args.speeds}: {n_points} grid points x "
+                         f"{len(speeds)} speeds = {n_points * len(speeds)} trims; at most "
+                         f"{MAX_SWEEP_TRIMS} per call. Fix: use coarser steps.")
+    try:
+        base = check_grid(grid, args.model, args.aircraft)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    fig = args.output.rsplit(".", 1)[0] + ".png"
+    check_outputs([args.output, fig], args.force)
+    client = None
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise InputError("--scheduler needs Dask. Fix: pip install 'vtol-aero[dask]' (on "
+                             "this machine and on every worker).") from None
+        try:
+            client = Client(args.scheduler, timeout=args.scheduler_timeout)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"--scheduler {args.scheduler!r}: cannot connect ({exc}). Fix: "
+                             "check the address (tcp://HOST:PORT) and that the scheduler "
+                             "runs.") from None
+    workers = _workers(args.workers)
+    if workers is None:  # auto: processes pay off once the trims outweigh their compilation
+        geometric = any(trim_parameter(p) is None for p in grid)
+        workers = _cores() if (n_points > 1 and geometric) or n_points * len(speeds) >= 40 else 1
+        workers = min(workers, n_points)
+    _say(args, f"sweep: {n_points} grid points x {len(speeds)} speeds with the {args.model} "
+         "model, " + (f"on {args.scheduler}" if client else f"{workers} process(es)")
+         + "; the file's values: " + ", ".join(f"{k} = {v:g}" for k, v in base.items()))
+    try:
+        rows = sweep(grid, speeds, model=args.model, aircraft=args.aircraft,
+                     flight_path_angle=math.radians(args.gamma_deg), workers=workers,
+                     client=client, progress=not args.quiet)
+    finally:
+        if client is not None:
+            client.close()
+    rows_to_csv(rows, args.output)
+    plot_sweep(rows, next(iter(grid)), fig,
+               title=f"{args.model} model: trimmed power against {next(iter(grid))}")
+    if args.json:
+        print(json.dumps([{k: (_num(v) if isinstance(v, float) else v) for k, v in r.items()}
+                          for r in rows], indent=2))
+    elif not args.quiet:
+        wid = {k: max(len(k), 9) + 2 for k in grid}
+        print("".join(f"{k:>{wid[k]}s}" for k in grid) + f"{'V m/s':>7s} {'status':>12s} "
+              f"{'power W':>9s}  limit")
+        for r in rows:
+            print("".join(f"{r[k]:{wid[k]}.6g}" for k in grid) + f"{r['speed']:7.1f} "
+                  f"{r['status']:>12s} " + (f"{r['power_W']:9.1f}" if r["status"] == "trimmed"
+                                            else f"{'-':>9s}") + f"  {r['limit']}")
+        _say(args, f"wrote {args.output} and {fig}")
+    bad = [r for r in rows if r["status"] in ("error", "failed")]
+    for r in bad[:3]:
+        print(f"vtol-aero: {r['status']} at " + ", ".join(f"{k} = {r[k]:g}" for k in grid)
+              + f", {r['speed']:g} m/s: {r['message']}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+
+
 def cmd_transition(args) -> int:
     from trim import corridor
     from trim.plots import plot_transition
@@ -937,6 +1036,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the speed range per tilt as JSON")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_corridor)
+
+    p = sub.add_parser("sweep", help="trimmed power over a grid of design parameters (any number "
+                       "of the aircraft file)", epilog=EPILOG_SWEEP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
+    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--param", action="append", required=True, metavar="PATH=VALUES",
+                   help="a parameter and its values, LO:HI:STEP or comma-separated; repeat for "
+                        "a grid (every combination)")
+    p.add_argument("--speeds", default="0,10,20,30,40", help="comma-separated speeds [m/s]")
+    p.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle [deg]")
+    p.add_argument("--workers", default="auto",
+                   help="local processes: 'auto' (one per core when the sweep is large enough "
+                        "to repay their start-up) or a number")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on this Dask scheduler (tcp://HOST:PORT) instead of local "
+                        "processes; needs the dask extra")
+    p.add_argument("--scheduler-timeout", type=float, default=30.0, metavar="SECONDS",
+                   help=argparse.SUPPRESS)
+    p.add_argument("-o", "--output", default="sweep.csv", help="CSV (a PNG figure is written "
+                   "beside)")
+    p.add_argument("--force", action="store_true", help="replace existing files")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("transition", help="optimal hover-to-cruise transition (collocation)",
                        epilog=EPILOG_TRANSITION,
