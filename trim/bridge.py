@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 
 import casadi as ca
 import jax
@@ -103,6 +104,10 @@ class _Kernels:
         # the same point; one evaluation serves both (the last point's value and Jacobian)
         self._last_f = (None, None)
         self._last_j = (None, None)
+        # per level: callback calls, evaluations (calls the cache did not answer) and seconds
+        self.calls = [0, 0, 0]
+        self.computed = [0, 0, 0]
+        self.seconds = [0.0, 0.0, 0.0]
         # compile value and Jacobian now (once), not inside the first solve; the Hessian
         # compiles on first use, as limited-memory IPOPT never asks for it
         zeros = jnp.zeros((N, n))
@@ -136,12 +141,14 @@ class _Kernels:
     def value(self, x):
         key = self._key(x)
         if self._last_f[0] != key:
+            self.computed[0] += 1
             self._last_f = (key, np.asarray(self.f(jnp.asarray(x), self.box.value)))
         return self._last_f[1]
 
     def jacobian(self, x):
         key = self._key(x)
         if self._last_j[0] != key:
+            self.computed[1] += 1
             J, y = self.jac(jnp.asarray(x), self.box.value)
             self._last_j = (key, np.asarray(J))
             self._last_f = (key, np.asarray(y))
@@ -187,16 +194,34 @@ class JaxCallback(ca.Callback):
 
     # -- evaluation
     def eval(self, arg):
+        t0 = time.perf_counter()
         self.n_calls += 1
+        try:
+            return self._eval(arg)
+        finally:
+            self.k.calls[self.level] += 1
+            self.k.seconds[self.level] += time.perf_counter() - t0
+
+    def _eval(self, arg):
         k = self.k
         x = k.points(arg[0])
         if self.level == 0:
             return [k.value(x).reshape(-1, 1)]
         if self.level == 1:
             return [ca.DM(k.sp1, k.jacobian(x).ravel()[k.order1])]
+        k.computed[2] += 1
         H = np.asarray(k.hes(jnp.asarray(x), k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         nnz_rows = k.N * k.m * k.N * k.n
         return [ca.DM(k.sp2, H.ravel()[k.order2]), ca.DM(nnz_rows, k.N * k.m)]
+
+    def usage(self) -> dict:
+        """Callback calls, evaluations (the calls that the last-point cache did not answer) and
+        seconds spent in them so far, per level (value, Jacobian, Hessian): where an
+        optimisation's time goes."""
+        k = self.k
+        names = ("value", "jacobian", "hessian")
+        return {"calls": dict(zip(names, k.calls)), "evaluations": dict(zip(names, k.computed)),
+                "seconds": dict(zip(names, k.seconds))}
 
     # -- derivatives
     def has_jac_sparsity(self, oind, iind):

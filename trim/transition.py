@@ -44,6 +44,7 @@ __all__ = ["TransitionResult", "transition"]
 
 G = 9.80665
 _EPS = 0.5
+LBFGS_HISTORY = 100
 
 
 @dataclass
@@ -80,6 +81,36 @@ class TransitionResult:
                 self.time[k], self.u[k], self.w[k], self.h[k], self.x[k], x[0], x[1], x[2], x[3],
                 x[4], x[5], x[6], x[7], self.power_W[k])) + f",{self.status}")
         write_text(path, "\n".join(lines) + "\n")
+
+
+_NODE_OUTPUTS = ("CL", "CD", "Cm", "power")
+# the model's 8 inputs from a node's 6 (speed, alpha, tilt-rotor RPM, tilt, elevator, hover RPM):
+# the tilt rotors share RPM and tilt, as in the symmetric trim
+_SPREAD = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 1, 0, 0, 0],
+                    [0, 0, 0, 1, 0, 0], [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1]],
+                   dtype=float)
+
+
+def _node_function(model: TrimModel, n: int):
+    """The model at n nodes as one CasADi function of the nodes' 6 inputs, giving only what the
+    dynamics need (CL, CD, Cm, power). Six input directions instead of eight make its Jacobian,
+    the solve's main cost, a quarter cheaper. Built once per model and node count."""
+    import jax.numpy as jnp
+
+    from .bridge import jax_function
+
+    key = ("transition nodes", n)
+    if key not in model.cache:
+        idx = jnp.array([model.outputs.index(k) for k in _NODE_OUTPUTS])
+        spread = jnp.asarray(_SPREAD)
+        pfun = model._pfun
+
+        def node(z, p):
+            return pfun(spread @ z, p)[idx]
+
+        model.cache[key] = jax_function(node, 6, batch=n, name=f"{model.name}_transition",
+                                        params=model.params)
+    return model.cache[key]
 
 
 def _guess(model: TrimModel, n: int, v_final: float, duration: float):
@@ -169,10 +200,12 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     ctl = [c_lo[j] + c_w[j] * U[j, :] for j in range(5)]
     speed = ca.sqrt(u**2 + w**2 + 1e-6)
     gam = ca.atan2(w, u + _EPS)
-    inputs = ca.vertcat(speed, ctl[0], ctl[1], ctl[1], ctl[2], ctl[2], ctl[3], ctl[4])  # (8, n)
-    f = model.casadi(f"{model.name}_transition", batch=n)
-    y = ca.reshape(f(ca.vec(inputs)), len(model.outputs), n)
-    o = {k: y[i, :] for i, k in enumerate(model.outputs)}
+    t_start = time.perf_counter()
+    f = _node_function(model, n)
+    t_built = time.perf_counter()
+    z = ca.vertcat(speed, *ctl)  # (6, n): what the model sees at each node
+    y = ca.reshape(f(ca.vec(z)), len(_NODE_OUTPUTS), n)
+    o = {k: y[i, :] for i, k in enumerate(_NODE_OUTPUTS)}
     lift, drag = o["CL"] * qs, o["CD"] * qs
     du = (-drag * ca.cos(gam) - lift * ca.sin(gam)) / mass
     dw = (-drag * ca.sin(gam) + lift * ca.cos(gam) - w_n) / mass
@@ -218,7 +251,9 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     # initial guess: a constant-acceleration ramp at the trimmed controls
     t_guess = min(max(v_final / (0.4 * max_accel_g * G), duration_bounds[0]), duration_bounds[1])
     guess = _guess_from_corridor(corridor, n, v_final) if corridor is not None else None
+    t_g = time.perf_counter()
     ramp, cg = guess if guess is not None else _guess(model, n, v_final, t_guess)
+    t_guess_s = time.perf_counter() - t_g
     opti.set_initial(T, t_guess)
     tt = np.linspace(0, t_guess, n)
     opti.set_initial(S[0, :], ramp / sc[0])
@@ -229,16 +264,27 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     opti.set_initial(U, ((cg - c_lo) / c_w).T.clip(0, 1))
     opti.solver("ipopt", {"print_time": 0, "error_on_fail": False},
                 {"print_level": 0, "sb": "yes", "hessian_approximation": hessian,
+                 # a long L-BFGS memory: 276 -> 84 iterations at 60 nodes (benchmarks/
+                 # bench_transition.py); IPOPT's default keeps 6 pairs
+                 "limited_memory_max_history": LBFGS_HISTORY,
                  "max_iter": 1500, "tol": 1e-6,
                  **({"max_wall_time": float(max_time_s)} if max_time_s else {}),
                  **(ipopt_options or {})})
     t0 = time.perf_counter()
+    used0 = f.usage()
     try:
         val = opti.solve_limited().value
     except RuntimeError:  # IPOPT gave up (e.g. infeasible): report the last iterate
         val = opti.debug.value
     dt_solve = time.perf_counter() - t0
+    used1 = f.usage()
     stats = opti.stats()
+    model_s = sum(used1["seconds"].values()) - sum(used0["seconds"].values())
+    timing = {"build_s": t_built - t_start, "guess_s": t_guess_s, "solve_s": dt_solve,
+              "model_s": model_s, "ipopt_and_casadi_s": dt_solve - model_s,
+              "model_calls": {k: used1["calls"][k] - used0["calls"][k] for k in used1["calls"]},
+              "model_evaluations": {k: used1["evaluations"][k] - used0["evaluations"][k]
+                                    for k in used1["evaluations"]}}
     ok = stats.get("success", False)
     Tn = float(val(T))
     Uv = np.atleast_2d(val(U))
@@ -270,4 +316,5 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
            f"{defect:.2e} m/s")
     return TransitionResult(status, msg, np.linspace(0, Tn, n), Sv[0], Sv[1], Sv[2], Sv[3], inp,
                             p, energy_v, Tn, int(stats.get("iter_count", 0)), dt_solve,
-                            float(defect), float(np.max(np.hypot(a_u, a_w)) / G))
+                            float(defect), float(np.max(np.hypot(a_u, a_w)) / G),
+                            extra={"timing": timing})
