@@ -220,6 +220,81 @@ def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constrain
     assert r.duration_s > 30.0 / (0.3 * G) - 1e-6
 
 
+def _central_difference(model, speed, parameter, h):
+    """Slope of the trimmed power and controls from two trims at parameter +- h."""
+    if parameter == "mass":
+        kw = [{"mass": model.aircraft.mass.mass + d} for d in (h, -h)]
+        args = [speed, speed]
+    elif parameter == "cg_x":
+        kw = [{"cg": np.asarray(model.aircraft.mass.cg) + [d, 0.0, 0.0]} for d in (h, -h)]
+        args = [speed, speed]
+    else:  # speed
+        kw, args = [{}, {}], [speed + h, speed - h]
+    rp, rm = (solve_trim(model, a, **k) for a, k in zip(args, kw))
+    assert rp.ok and rm.ok
+    ctl = {n: (rp.inputs[i] - rm.inputs[i]) / (2 * h)
+           for n, i in zip(("alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg", "rpm_hover"),
+                           (1, 2, 4, 6, 7))}
+    return (rp.power_W - rm.power_W) / (2 * h), ctl
+
+
+# (the toy's elevator moves 7.9 deg per mm of cg: a small step keeps both trims in its range)
+@pytest.mark.parametrize("parameter, h", [("mass", 0.05), ("cg_x", 2e-4), ("speed", 0.05)])
+def test_trim_sensitivity_of_an_analytic_aircraft_matches_two_trims(parameter, h):
+    # the implicit function theorem on IPOPT's KKT point against a central difference of two
+    # trims (an independent computation: two more solves), on the analytic aircraft
+    from conftest import BOX, OUT, toy
+
+    from trim.sensitivity import sensitivity
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    r = solve_trim(model, 3.0)  # low speed: every control inside its range, power ~ 4.6 kW
+    assert r.ok and not r.active_bounds
+    s = sensitivity(model, r, parameter)
+    assert s.ok, s.message
+    fd_power, fd_ctl = _central_difference(model, 3.0, parameter, h)
+    assert s.power_W == pytest.approx(fd_power, rel=2e-3, abs=1e-3)
+    for n, v in fd_ctl.items():
+        assert s.controls[n] == pytest.approx(v, rel=5e-3, abs=1e-3 * (1 + abs(v))), n
+
+
+def test_trim_sensitivity_refuses_what_it_cannot_differentiate():
+    from conftest import BOX, OUT, toy
+
+    from trim.sensitivity import sensitivity
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    r = solve_trim(model, 25.0)
+    with pytest.raises(ValueError, match="expected one of"):
+        sensitivity(model, r, "wing_span")
+    bad = solve_trim(model, 25.0, mass=500.0)  # far too heavy for the box: no trim
+    assert not bad.ok
+    with pytest.raises(ValueError, match="needs a trim"):
+        sensitivity(model, bad, "mass")
+
+
+@pytest.mark.slow
+def test_trim_sensitivity_of_the_low_fidelity_model_matches_two_trims(lowfi):
+    from trim.sensitivity import sensitivity
+
+    for speed in (20.0, 35.0):
+        r = solve_trim(lowfi, speed)
+        for parameter, h in (("mass", 0.05), ("cg_x", 0.002), ("speed", 0.05)):
+            s = sensitivity(lowfi, r, parameter)
+            assert s.ok, s.message
+            fd_power, fd_ctl = _central_difference(lowfi, speed, parameter, h)
+            assert s.power_W == pytest.approx(fd_power, rel=1e-2), (speed, parameter)
+            for n, v in fd_ctl.items():
+                if n not in s.at_bounds:
+                    assert s.controls[n] == pytest.approx(v, rel=2e-2, abs=1e-2), (speed, n)
+    # hover with the cg over the hover rotors' centre: an aft shift has no trim (the tilt
+    # rotors sit ahead of the cg), so the derivative does not exist and is not invented
+    s = sensitivity(lowfi, solve_trim(lowfi, 0.0), "cg_x")
+    assert s.status == "degenerate" and math.isnan(s.power_W) and "one-sided" in s.message
+
+
 @pytest.mark.slow  # the fast tier solves the same NLP on an analytic aircraft (above)
 def test_transition_satisfies_dynamics_and_constraints(lowfi):
     from trim import transition
@@ -272,6 +347,27 @@ def test_sweep_refuses_bad_parameters_before_any_work(args, words, tmp_path, cap
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_sweep_slopes_match_the_neighbouring_grid_points(monkeypatch, tmp_path):
+    # the sweep's slope column (implicit function theorem at each trim) against the central
+    # difference of its own neighbouring rows, on the analytic aircraft (placed in the sweep's
+    # model cache under a name, so no physics compiles)
+    from conftest import BOX, OUT, toy
+
+    from trim import sweep as sweep_mod
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    monkeypatch.setitem(sweep_mod._CACHE, ("toy-model", "default", ()), model)
+    rows = sweep_mod.sweep({"mass": [24.9, 25.0, 25.1]}, speeds=[3.0], model="toy-model",
+                           progress=False, slopes=True)
+    assert [r["status"] for r in rows] == ["trimmed"] * 3
+    fd = (rows[2]["power_W"] - rows[0]["power_W"]) / 0.2
+    assert rows[1]["dpower_W/d(mass)"] == pytest.approx(fd, rel=1e-3)
+    sweep_mod.rows_to_csv(rows, tmp_path / "s.csv")
+    header = (tmp_path / "s.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "mass" and header[-1] == "dpower_W/d(mass)"
 
 
 @pytest.mark.slow

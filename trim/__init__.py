@@ -10,8 +10,9 @@ from .bridge import jax_function
 from .model import LOWFI_BOX, TrimModel
 from .problems import CorridorResult, TrimResult, controls_dict, corridor, solve_trim
 from .refine import RefineResult, refine
+from .sensitivity import Sensitivity, sensitivity
 from .transition import TransitionResult, transition
 
 __all__ = ["jax_function", "TrimModel", "LOWFI_BOX", "solve_trim", "TrimResult", "corridor",
            "CorridorResult", "controls_dict", "transition", "TransitionResult", "refine",
-           "RefineResult"]
+           "RefineResult", "sensitivity", "Sensitivity"]

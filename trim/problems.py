@@ -67,6 +67,9 @@ class TrimResult:
     # the other starts' trims, [(inputs (8,), power [W])], distinct from this one: local optima
     # that cost more on this model (and may cost less on the truth)
     alternatives: list = field(default_factory=list, repr=False)
+    # (weight [N], reference point - cg in x and z [m]) the trim was solved for
+    mass_props: tuple | None = field(default=None, repr=False)
+    asymmetric: bool = field(default=False, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -137,6 +140,7 @@ class _TrimNLP:
         if asymmetric:  # side force, rolling and yawing moments, as fractions of the weight
             g += [o[k] * qs / w for k in ("CY", "Cl", "Cn") if k in o]
         power = o["power"] / 1000.0
+        self.power_kw = power  # the objective without its regularisation (trim.sensitivity)
         reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
         g = ca.vertcat(*g)
         self.n_g = g.shape[0]
@@ -391,7 +395,8 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                       message=msg, inputs=x, controls=controls_dict(model, x),
                       power_W=float(out["power"]), residuals=res, outputs=out,
                       iterations=iters, time_s=t_total, active_bounds=active, limit=limit,
-                      multipliers=multipliers, alternatives=others)
+                      multipliers=multipliers, alternatives=others, mass_props=mass_props,
+                      asymmetric=asymmetric)
 
 
 @dataclass

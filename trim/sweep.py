@@ -21,12 +21,26 @@ import numpy as np
 
 from vtol_aero.variants import DesignPathError, canonical, design_value, trim_parameter
 
-__all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "SWEEP_PARAMETERS", "ROW_FIELDS"]
+__all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "slope_column", "SWEEP_PARAMETERS",
+           "ROW_FIELDS"]
 
 # the short names (any path of the aircraft file works too)
 SWEEP_PARAMETERS = ("mass", "cg_x", "wing_span_scale")
 ROW_FIELDS = ("speed", "status", "power_W", "alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg",
               "rpm_hover", "limit", "message")
+_SLOPE = "dpower_W/d({})"
+
+
+def slope_column(path: str) -> str:
+    """The column of d(trimmed power)/d(parameter) [W per unit] that ``slopes=True`` adds."""
+    return _SLOPE.format(path)
+
+
+def _parameters(row: dict) -> list[str]:
+    """The swept parameters' columns of a row (not the results, not the slopes)."""
+    return [k for k in row if k not in ROW_FIELDS and not k.startswith("dpower_W/d(")]
+
+
 _CACHE: dict = {}  # per process: (model spec, aircraft, changes) -> TrimModel, compiled once
 
 
@@ -91,6 +105,7 @@ def _point(job: dict) -> list[dict]:
     import vtol_aero  # noqa: F401  (float64 in fresh workers)
 
     from .problems import solve_trim
+    from .sensitivity import sensitivity
 
     point = job["point"]
     rows = []
@@ -106,8 +121,18 @@ def _point(job: dict) -> list[dict]:
                 mass = float(v)
             elif which is not None:
                 cg[which[1]] = float(v)
+        slopes = [k for k in point if job.get("slopes") and trim_parameter(k) is not None]
         for v in job["speeds"]:
             r = solve_trim(model, float(v), job["gamma"], mass=mass, cg=cg)
+            extra = {}
+            for k in slopes:  # the implicit function theorem at the trim (trim.sensitivity)
+                which = trim_parameter(k)
+                name = "mass" if which[0] == "mass" else ("cg_x", "cg_y", "cg_z")[which[1]]
+                d = math.nan
+                if r.ok and name != "cg_y":
+                    sens = sensitivity(model, r, name)
+                    d = sens.power_W if sens.ok else math.nan
+                extra[slope_column(k)] = d
             # power only where there is a trim; an infeasible point keeps the controls of its
             # least-violation point (the limit names what blocks it)
             rows.append({**point, "speed": float(v), "status": r.status,
@@ -115,7 +140,7 @@ def _point(job: dict) -> list[dict]:
                          "alpha_deg": float(r.inputs[1]), "rpm_tilt": float(r.inputs[2]),
                          "tilt_deg": float(r.inputs[4]), "elevator_deg": float(r.inputs[6]),
                          "rpm_hover": float(r.inputs[7]), "limit": r.limit,
-                         "message": r.message})
+                         "message": r.message, **extra})
     except Exception as exc:  # a failed point is a row of the table, not a failed sweep
         for v in job["speeds"]:
             rows.append({**point, "speed": float(v), "status": "error", "power_W": math.nan,
@@ -127,8 +152,13 @@ def _point(job: dict) -> list[dict]:
 
 def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi",
           aircraft: str = "default", flight_path_angle: float = 0.0, workers: int = 1,
-          client=None, progress: bool = True) -> list[dict]:
+          client=None, progress: bool = True, slopes: bool = False) -> list[dict]:
     """Trim at ``speeds`` for every combination of ``grid`` ({parameter path: values}).
+
+    ``slopes=True`` adds, for each swept mass or cg parameter, the column
+    :func:`slope_column` (``dpower_W/d(mass)``): the trimmed power's derivative at that trim by
+    the implicit function theorem (:func:`trim.sensitivity.sensitivity`), NaN where there is no
+    trim or no derivative. It costs one compilation of the model's Hessian per process.
 
     ``model`` is ``"lowfi"`` or a saved model folder. By default it runs in ``workers`` local
     processes (inline when 1); pass a ``dask.distributed.Client`` to run on its cluster instead.
@@ -155,7 +185,8 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
         size = max(1, math.ceil(len(members) / (4 * max(1, share // len(groups)))))
         tasks += [members[j:j + size] for j in range(0, len(members), size)]
     jobs = [{"points": [points[i] for i in t], "speeds": [float(v) for v in speeds],
-             "model": str(model), "aircraft": str(aircraft), "gamma": float(flight_path_angle)}
+             "model": str(model), "aircraft": str(aircraft), "gamma": float(flight_path_angle),
+             "slopes": bool(slopes)}
             for t in tasks]
     bar = tqdm(total=len(points), desc="sweep", unit="point", disable=not progress)
     results: list = [None] * len(points)
@@ -198,12 +229,14 @@ def rows_to_csv(rows: list[dict], path) -> None:
 
     if not rows:
         raise ValueError("rows_to_csv: no rows to write.")
-    cols = [k for k in rows[0] if k not in ROW_FIELDS] + list(ROW_FIELDS)
+    slopes = sorted({k for r in rows for k in r if k.startswith("dpower_W/d(")})
+    cols = _parameters(rows[0]) + list(ROW_FIELDS) + slopes
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for r in rows:
-        w.writerow([f"{r[c]:.8g}" if isinstance(r[c], float) else r[c] for c in cols])
+        w.writerow([f"{r.get(c, math.nan):.8g}" if isinstance(r.get(c, math.nan), float)
+                    else r[c] for c in cols])
     write_text(path, buf.getvalue())
 
 
@@ -224,8 +257,8 @@ def plot_sweep(rows: list[dict], parameter: str, path, speed=None, title: str | 
         raise ValueError("plot_sweep: no rows to plot.")
     if parameter not in rows[0]:
         raise ValueError(f"plot_sweep: {parameter!r} is not a column of the rows; expected one "
-                         f"of {[k for k in rows[0] if k not in ROW_FIELDS]}.")
-    others = [k for k in rows[0] if k not in ROW_FIELDS and k != parameter]
+                         f"of {_parameters(rows[0])}.")
+    others = [k for k in _parameters(rows[0]) if k != parameter]
     combos = sorted({tuple(r[k] for k in others) for r in rows})
     speeds = sorted({r["speed"] for r in rows}) if speed is None else [speed]
     colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, max(len(speeds), 1)))

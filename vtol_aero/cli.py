@@ -644,7 +644,7 @@ def _values(text, what):
 
 
 def cmd_sweep(args) -> int:
-    from trim.sweep import check_grid, plot_sweep, rows_to_csv, sweep
+    from trim.sweep import check_grid, plot_sweep, rows_to_csv, slope_column, sweep
 
     grid = {}
     for item in args.param:
@@ -689,7 +689,7 @@ def cmd_sweep(args) -> int:
     try:
         rows = sweep(grid, speeds, model=args.model, aircraft=args.aircraft,
                      flight_path_angle=math.radians(args.gamma_deg), workers=workers,
-                     client=client, progress=not args.quiet)
+                     client=client, progress=not args.quiet, slopes=args.slopes)
     finally:
         if client is not None:
             client.close()
@@ -701,12 +701,16 @@ def cmd_sweep(args) -> int:
                           for r in rows], indent=2))
     elif not args.quiet:
         wid = {k: max(len(k), 9) + 2 for k in grid}
+        slope_cols = [slope_column(k) for k in grid if args.slopes and trim_parameter(k)]
         print("".join(f"{k:>{wid[k]}s}" for k in grid) + f"{'V m/s':>7s} {'status':>12s} "
-              f"{'power W':>9s}  limit")
+              f"{'power W':>9s}" + "".join(f"{c:>{len(c) + 2}s}" for c in slope_cols)
+              + "  limit")
         for r in rows:
             print("".join(f"{r[k]:{wid[k]}.6g}" for k in grid) + f"{r['speed']:7.1f} "
                   f"{r['status']:>12s} " + (f"{r['power_W']:9.1f}" if r["status"] == "trimmed"
-                                            else f"{'-':>9s}") + f"  {r['limit']}")
+                                            else f"{'-':>9s}")
+                  + "".join(f"{r.get(c, math.nan):{len(c) + 2}.4g}" for c in slope_cols)
+                  + f"  {r['limit']}")
         _say(args, f"wrote {args.output} and {fig}")
     bad = [r for r in rows if r["status"] in ("error", "failed")]
     for r in bad[:3]:
@@ -1050,6 +1054,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", default="auto",
                    help="local processes: 'auto' (one per core when the sweep is large enough "
                         "to repay their start-up) or a number")
+    p.add_argument("--slopes", action="store_true",
+                   help="also give d(trimmed power)/d(parameter) for mass and cg parameters, by "
+                        "the implicit function theorem at each trim (compiles the model's "
+                        "Hessian once per process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on this Dask scheduler (tcp://HOST:PORT) instead of local "
                         "processes; needs the dask extra")
