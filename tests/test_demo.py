@@ -67,6 +67,7 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     for f in ("report.html", "run.json", "geometry.png", "comparison/rmse.png",
               "comparison/scatter.png", "comparison/convergence.png", "comparison/rmse.csv",
               "trim_lowfi.csv", "trim_piml-a.csv", "corridor.png", "corridor.csv",
+              "corridor_wingborne.png", "corridor_wingborne.csv",
               "transition.png", "transition.csv", "verify.csv", "verify.png",
               "models/piml-a/model.json",
               "models/piml-b/weights.npz", "models/ann/model.json"):
@@ -94,13 +95,22 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     assert len(shown) == 6 and np.allclose(shown, powers, rtol=1e-3, equal_nan=True)
     lowfi = trims[0]
     assert lowfi["status"][0] == "trimmed"  # the low-fidelity model hovers (tilt rotors off)
-    # corridor: the speed range per tilt, recomputed from the CSV
+    # corridors: the speed range per tilt, every rotor free and wing-borne, recomputed from
+    # the CSVs
     c = _csv(out / "corridor.csv")
+    cw = _csv(out / "corridor_wingborne.csv")
+    assert (cw["rpm_hover"][cw["feasible"] == 1] == 0).all()  # the hover rotors stopped
+    assert t["corridor"][0][3].startswith("wing-borne")
     for row in t["corridor"][1:]:
-        sel = (c["tilt_deg"] == float(row[0])) & (c["feasible"] == 1)
-        lo, hi = (c["speed_mps"][sel].min(), c["speed_mps"][sel].max()) if sel.any() else (
-            np.nan, np.nan)
-        assert np.allclose([_num(row[1]), _num(row[2])], [lo, hi], equal_nan=True)
+        for cc, cols in ((c, row[1:3]), (cw, row[3:5])):
+            sel = (cc["tilt_deg"] == float(row[0])) & (cc["feasible"] == 1)
+            lo, hi = (cc["speed_mps"][sel].min(), cc["speed_mps"][sel].max()) if sel.any() else (
+                np.nan, np.nan)
+            assert np.allclose([_num(v) for v in cols], [lo, hi], equal_nan=True)
+        # stopping rotors removes options: a wing-borne trim is a free one with 0 hover RPM,
+        # so the wing-borne range starts no lower than the free one
+        if row[3] != "closed":
+            assert row[1] != "closed" and _num(row[3]) >= _num(row[1]) - 1e-9
     # verification: every model's trims on the reference model, as in verify.csv; a verdict of
     # 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
     v = _csv(out / "verify.csv")

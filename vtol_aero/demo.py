@@ -15,7 +15,8 @@ dataset). The steps:
    data's source): do they hold?
 6. ``refine``: PIML-A corrected where its trims are, with a small budget of reference-model
    rows (``trim.refine``), and its trims verified again;
-7. ``corridor``: PIML-A's transition corridor;
+7. ``corridor``: PIML-A's transition corridor, with every rotor free and wing-borne (hover
+   rotors stopped);
 8. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
 
 The report (``report.html``, static) takes every number it shows from the CSV files the steps
@@ -99,6 +100,10 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     steps.append(Step("corridor", ["corridor", "--model", str(m / "piml-a"), "--speeds",
                                    b["speeds"], "--tilts", b["tilts"], "--workers", workers,
                                    "-o", str(out / "corridor.png")]))
+    steps.append(Step("corridor wing-borne", ["corridor", "--model", str(m / "piml-a"),
+                                              "--no-hover-rotors", "--speeds", b["speeds"],
+                                              "--tilts", b["tilts"], "--workers", workers, "-o",
+                                              str(out / "corridor_wingborne.png")]))
     steps.append(Step("transition", ["transition", "--model", str(m / "piml-a"),
                                      "--final-speed", f"{FINAL_SPEED:g}", "--nodes",
                                      str(b["nodes"]), "--corridor", str(out / "corridor.csv"),
@@ -322,19 +327,34 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
                 + _img(out, out / "refine" / "refine.png", "refine rounds"))
 
     def corridor_():
-        rows = _read_csv(out / "corridor.csv")
-        tilts = sorted({float(r["tilt_deg"]) for r in rows})
-        table_rows = []
-        for t in tilts:
-            ok = [float(r["speed_mps"]) for r in rows
-                  if float(r["tilt_deg"]) == t and r["feasible"] == "1"]
-            table_rows.append([_fmt(t), _fmt(min(ok)) if ok else "closed",
-                               _fmt(max(ok)) if ok else "closed"])
-        n_ok = sum(r["feasible"] == "1" for r in rows)
-        return (_img(out, out / "corridor.png", "transition corridor")
-                + f"<p>{n_ok} of {len(rows)} grid cells trim in level flight.</p>"
-                + _table("corridor", ["tilt [deg]", "lowest speed [m/s]", "highest speed [m/s]"],
-                         table_rows))
+        def ranges(path):
+            rows = _read_csv(path)
+            out_ = {}
+            for r in rows:
+                if r["feasible"] == "1":
+                    out_.setdefault(float(r["tilt_deg"]), []).append(float(r["speed_mps"]))
+                else:
+                    out_.setdefault(float(r["tilt_deg"]), [])
+            return out_, sum(r["feasible"] == "1" for r in rows), len(rows)
+
+        free, n_free, n_cells = ranges(out / "corridor.csv")
+        wing_path = out / "corridor_wingborne.csv"
+        wing, n_wing, _ = ranges(wing_path) if wing_path.exists() else ({}, 0, 0)
+        span = lambda v: (_fmt(min(v)), _fmt(max(v))) if v else ("closed", "closed")  # noqa: E731
+        table_rows = [[_fmt(t), *span(free[t])] + ([*span(wing.get(t, []))] if wing else [])
+                      for t in sorted(free)]
+        head = ["tilt [deg]", "lowest speed [m/s]", "highest speed [m/s]"]
+        if wing:
+            head = ["tilt [deg]", "free: lowest [m/s]", "free: highest [m/s]",
+                    "wing-borne: lowest [m/s]", "wing-borne: highest [m/s]"]
+        text = f"<p>{n_free} of {n_cells} grid cells trim in level flight with every rotor free"
+        text += (f"; {n_wing} with the hover rotors stopped (wing-borne).</p>" if wing
+                 else ".</p>")
+        imgs = _img(out, out / "corridor.png", "transition corridor, every rotor free")
+        if wing:
+            imgs += _img(out, out / "corridor_wingborne.png",
+                         "wing-borne corridor: hover rotors stopped")
+        return imgs + text + _table("corridor", head, table_rows)
 
     def transition_():
         rows = _read_csv(out / "transition.csv")
@@ -378,7 +398,10 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "(and W c), power within 3 %; before: the verify step's numbers for the same speeds."),
         ("Transition corridor", ("corridor",), corridor_,
          f"PIML-A, speeds {b['speeds']} m/s by tilts {b['tilts']} deg: where trimmed level "
-         "flight exists, with its power, and which limit closes each other cell."),
+         "flight exists, with its power, and which limit closes each other cell. Twice: with "
+         "every rotor free, and wing-borne, with the hover rotors stopped: the corridor "
+         "tilt-rotor designers draw, whose lower edge is the speed at which the wing and the "
+         "tilt rotors alone can hold the aircraft."),
         ("Hover-to-cruise transition", ("transition",), transition_,
          f"Minimum-energy schedule from hover to {FINAL_SPEED:g} m/s level flight, "
          f"{b['nodes']} trapezoidal collocation nodes, acceleration at most 0.3 g, tilt rate at "
