@@ -87,7 +87,9 @@ def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, mon
 
     from vtol_aero.cli import compile_cache
 
+    saved_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR", "")
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_MAX_SIZE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "off"))
     monkeypatch.setenv("VTOL_AERO_CACHE", "off")
     assert compile_cache() is None and not (tmp_path / "off").exists()
@@ -100,7 +102,27 @@ def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, mon
         assert r.returncode == 0, r.stderr
         return json.loads(r.stdout)
 
+    # an entry left without its access-time file (written by a process with no size limit)
+    # used to make every later write fail: the cache gives it one and keeps the limit for the
+    # worker processes it starts
+    stale = tmp_path / "on" / "vtol-aero" / "jax"
+    stale.mkdir(parents=True)
+    (stale / "jit_old-0123-cache").write_bytes(b"x")
+    monkeypatch.delenv("VTOL_AERO_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "on"))
+    import jax
+
+    saved_size = jax.config.jax_compilation_cache_max_size
+    try:
+        assert compile_cache() == str(stale)
+        assert (stale / "jit_old-0123-atime").is_file()
+        assert os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] == str(2 * 1024**3)
+    finally:  # this process goes back to the test session's own cache
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", saved_dir)
+        jax.config.update("jax_compilation_cache_dir", saved_dir)
+        jax.config.update("jax_compilation_cache_max_size", saved_size)
     first = evaluate()
-    entries = sorted((tmp_path / "on" / "vtol-aero" / "jax").iterdir())
-    assert entries
+    entries = sorted((tmp_path / "on" / "vtol-aero" / "jax").glob("*-cache"))
+    assert len(entries) > 1
+    assert all(e.with_name(e.name[:-6] + "-atime").is_file() for e in entries)
     assert evaluate() == first

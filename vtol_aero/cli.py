@@ -1205,10 +1205,32 @@ def compile_cache() -> str | None:
             Path(folder).mkdir(parents=True, exist_ok=True)
         except OSError:  # a read-only home: run without the cache, as before
             return None
-        jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
+        size = str(CACHE_MAX_BYTES)
+        jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
         os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+        # worker processes (sweeps, corridors) read the folder from the environment: they must
+        # keep the same size limit, or they write entries without the access-time files that
+        # the limit's eviction reads, and every later write to the folder fails
+        os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = size
+        _repair_cache(Path(folder))
     jax.config.update("jax_compilation_cache_dir", folder)
     return folder
+
+
+CACHE_MAX_BYTES = 2 * 1024**3
+
+
+def _repair_cache(folder: Path) -> None:
+    """Give every entry of the cache an access-time file. Entries written with no size limit
+    (by vtol-aero 2026-12-14's worker processes) lack one, and JAX's eviction then fails on
+    every write ('Error writing persistent compilation cache entry ... -atime')."""
+    try:
+        for entry in folder.glob("*-cache"):
+            atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+            if not atime.exists():
+                atime.write_bytes(int(entry.stat().st_mtime_ns).to_bytes(8, "little"))
+    except OSError:  # a read-only or vanishing folder: JAX copes, or runs without the cache
+        pass
 
 
 def main(argv=None) -> int:
