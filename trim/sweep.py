@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 
 import numpy as np
 
@@ -93,6 +94,15 @@ def _model(spec: str, aircraft: str, changes: tuple):
                                  "surrogate does not know geometry)")
             _CACHE[key] = TrimModel.load(spec, None if aircraft == "default" else aircraft)
     return _CACHE[key]
+
+
+def _pin(cpus) -> None:
+    """Start of a local worker: one core each (JAX's threads and IPOPT's contend on a shared
+    core, as in the corridor's workers)."""
+    try:
+        os.sched_setaffinity(0, {cpus.get_nowait()})
+    except Exception:  # no affinity on this platform, or more workers than cores
+        pass
 
 
 def _task(job: dict) -> list[list[dict]]:
@@ -207,8 +217,12 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(min(workers, len(jobs)),
-                                 mp_context=mp.get_context("spawn")) as ex:
+        ctx = mp.get_context("spawn")
+        cpus = ctx.Queue()
+        for c in sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []:
+            cpus.put(c)
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx,
+                                 initializer=_pin, initargs=(cpus,)) as ex:
             futs = {ex.submit(_task, job): k for k, job in enumerate(jobs)}
             for fut in as_completed(futs):
                 keep(futs[fut], fut.result())
