@@ -45,7 +45,7 @@ BUDGETS = {
              "verify_speeds": "0,5,10,15,20,25,30,35,40,45", "refine_budget": 60,
              "refine_rounds": 8},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
-              "speeds": "0:45:3", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
+              "speeds": "0:45:5", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
               "verify_speeds": "0,15,35", "refine_budget": 12,
               "refine_rounds": 4},
 }
