@@ -163,7 +163,6 @@ class JaxCallback(ca.Callback):
         self.k = kernels
         self.level = level
         self._jac_cb = None
-        self.n_calls = 0
         self.construct(name, dict(opts or {}))
 
     # -- dimensions
@@ -195,7 +194,6 @@ class JaxCallback(ca.Callback):
     # -- evaluation
     def eval(self, arg):
         t0 = time.perf_counter()
-        self.n_calls += 1
         try:
             return self._eval(arg)
         finally:

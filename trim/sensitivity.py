@@ -70,7 +70,7 @@ class Sensitivity:
 
 def _functions(nlp):
     """CasADi functions of (u, p, lambda) for the KKT derivatives, built once per NLP."""
-    if getattr(nlp, "_sens", None) is None:
+    if nlp._sens is None:
         d = nlp._nlp
         u, p, f, g = d["x"], d["p"], d["f"], d["g"]
         lam = ca.MX.sym("lam", g.shape[0])

@@ -16,11 +16,16 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 
 import numpy as np
 
-from vtol_aero.variants import DesignPathError, canonical, design_value, trim_parameter
+from vtol_aero.variants import (
+    DesignPathError,
+    aircraft_variant,
+    canonical,
+    design_value,
+    trim_parameter,
+)
 
 __all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "slope_column", "SWEEP_PARAMETERS",
            "ROW_FIELDS"]
@@ -29,17 +34,17 @@ __all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "slope_column", "
 SWEEP_PARAMETERS = ("mass", "cg_x", "wing_span_scale")
 ROW_FIELDS = ("speed", "status", "power_W", "alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg",
               "rpm_hover", "limit", "message")
-_SLOPE = "dpower_W/d({})"
+_SLOPE = "dpower_W/d("  # the slope columns: dpower_W/d(PATH)
 
 
 def slope_column(path: str) -> str:
     """The column of d(trimmed power)/d(parameter) [W per unit] that ``slopes=True`` adds."""
-    return _SLOPE.format(path)
+    return f"{_SLOPE}{path})"
 
 
 def _parameters(row: dict) -> list[str]:
     """The swept parameters' columns of a row (not the results, not the slopes)."""
-    return [k for k in row if k not in ROW_FIELDS and not k.startswith("dpower_W/d(")]
+    return [k for k in row if k not in ROW_FIELDS and not k.startswith(_SLOPE)]
 
 
 _CACHE: dict = {}  # per process: (model spec, aircraft, changes) -> TrimModel, compiled once
@@ -67,8 +72,6 @@ def check_grid(grid: dict, model: str = "lowfi", aircraft: str = "default") -> d
                 f"sweep: parameter {path!r} changes the aircraft, and the model {model!r} is a "
                 "surrogate trained on one aircraft: it does not know geometry. Fix: sweep it with "
                 "--model lowfi, or sweep mass / cg (mass, cg_x, mass.cg[i]) with the surrogate.")
-    from vtol_aero.variants import aircraft_variant
-
     for path, values in grid.items():  # a range that leaves the file's format fails here, not
         if trim_parameter(path) is None:  # in a worker after minutes
             for v in (min(values), max(values)):
@@ -80,8 +83,6 @@ def check_grid(grid: dict, model: str = "lowfi", aircraft: str = "default") -> d
 
 
 def _model(spec: str, aircraft: str, changes: tuple):
-    from vtol_aero.variants import aircraft_variant
-
     from .model import TrimModel
 
     key = (spec, aircraft, changes)
@@ -94,15 +95,6 @@ def _model(spec: str, aircraft: str, changes: tuple):
                                  "surrogate does not know geometry)")
             _CACHE[key] = TrimModel.load(spec, None if aircraft == "default" else aircraft)
     return _CACHE[key]
-
-
-def _pin(cpus) -> None:
-    """Start of a local worker: one core each (JAX's threads and IPOPT's contend on a shared
-    core, as in the corridor's workers)."""
-    try:
-        os.sched_setaffinity(0, {cpus.get_nowait()})
-    except Exception:  # no affinity on this platform, or more workers than cores
-        pass
 
 
 def _task(job: dict) -> list[list[dict]]:
@@ -217,12 +209,11 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
+        from .problems import core_queue, pin_to_core
+
         ctx = mp.get_context("spawn")
-        cpus = ctx.Queue()
-        for c in sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []:
-            cpus.put(c)
         with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx,
-                                 initializer=_pin, initargs=(cpus,)) as ex:
+                                 initializer=pin_to_core, initargs=(core_queue(ctx),)) as ex:
             futs = {ex.submit(_task, job): k for k, job in enumerate(jobs)}
             for fut in as_completed(futs):
                 keep(futs[fut], fut.result())
@@ -243,7 +234,7 @@ def rows_to_csv(rows: list[dict], path) -> None:
 
     if not rows:
         raise ValueError("rows_to_csv: no rows to write.")
-    slopes = sorted({k for r in rows for k in r if k.startswith("dpower_W/d(")})
+    slopes = sorted({k for r in rows for k in r if k.startswith(_SLOPE)})
     cols = _parameters(rows[0]) + list(ROW_FIELDS) + slopes
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")

@@ -620,8 +620,6 @@ def cmd_corridor(args) -> int:
 def _workers(text):
     """--workers: 'auto' (one per core for large grids) or a positive count, capped at the cores
     this process may use."""
-    import os
-
     if text == "auto":
         return None
     try:
@@ -630,11 +628,11 @@ def _workers(text):
             raise ValueError
     except ValueError:
         raise InputError(f"--workers {text!r}: expected 'auto' or a positive integer.") from None
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if n > (cores or 1):
+    cores = _cores()
+    if n > cores:
         print(f"vtol-aero: --workers {n}: this machine has {cores} cores; using {cores}.",
               file=sys.stderr)
-        n = cores or 1
+        n = cores
     return n
 
 
