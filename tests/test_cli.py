@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import vtol_aero
@@ -31,6 +32,33 @@ def test_evaluate_json_is_consistent_with_the_python_api():
     # lift on q: the coefficient the JSON reports is the force over q S
     q = 0.5 * 1.225 * 30.0**2
     assert d["coefficients"]["CL"] == pytest.approx(d["forces_wind_N"]["lift"] / (q * 0.9))
+
+
+def test_evaluate_json_gives_the_span_loading():
+    # props off: the strips' normal forces add up to the lattice's lift (the in-plane
+    # Kutta-Joukowski and profile-drag parts tilt it by alpha, hence the tolerance)
+    r = run("evaluate", "--speed", "20", "--alpha-deg", "4", "--json")
+    d = json.loads(r.stdout)
+    q = 0.5 * 1.225 * 20.0**2
+    flat = [s for s in d["strips"] if s["surface"] != "fin"]
+    normal = sum(s["cl_freestream"] * q * s["chord_m"] * s["width_m"] for s in flat)
+    assert normal * np.cos(np.radians(4.0)) == pytest.approx(d["forces_wind_N"]["lift"], rel=0.02)
+    assert all(s["speed_ratio"] == pytest.approx(1.0) for s in d["strips"])  # no slipstream
+    assert all(s["c_cl_m"] == pytest.approx(s["chord_m"] * s["cl_local"]) for s in d["strips"])
+    # tilt rotors on: blown strips are faster than the freestream, but no faster than the fully
+    # developed slipstream of the disk's induced velocities (momentum theory: the axial one
+    # doubles far downstream, V + va (1 + x / sqrt(x^2 + R^2)), and so does the swirl)
+    r = run("evaluate", "--speed", "20", "--alpha-deg", "4", "--rpm", "tilt=8000", "--json")
+    d = json.loads(r.stdout)
+    va = d["rotors"]["star"]["induced_axial_mps"]
+    vt = d["rotors"]["star"]["induced_tangential_mps"]
+    ratios = np.array([s["speed_ratio"] for s in d["strips"]])
+    assert 1.05 < ratios.max() <= np.hypot(20.0 + 2 * va, 2 * vt) / 20.0 + 1e-6
+    assert np.sum(ratios > 1.01) < len(ratios) / 2  # only the strips behind the disks
+    # the text table names the strip nearest its cl_max
+    text = run("evaluate", "--speed", "20", "--alpha-deg", "4", "--rpm", "tilt=8000").stdout
+    peak = max(d["strips"], key=lambda s: s["cl_over_cl_max"])
+    assert f"on {peak['surface']} at y = {peak['center_m'][1]:+.3f} m" in text
 
 
 def test_hover_json_has_null_freestream_coefficients():

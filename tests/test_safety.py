@@ -337,10 +337,13 @@ def test_workers_are_capped_at_the_cores(capsys):
 
 # ------------------------------------------------------------------------------ silent answers
 def test_stall_is_flagged_in_the_json(capsys):
-    code = main(["evaluate", "--speed", "20", "--alpha-deg", "90", "--rpm", "tilt=6000",
+    # alpha 20 deg: past the NACA 2412 wing's stall (cl_max 1.35 near 16 deg; the linear
+    # lattice goes on to cl ~ 1.8 there), so the flag must be raised
+    code = main(["evaluate", "--speed", "20", "--alpha-deg", "20", "--rpm", "tilt=6000",
                  "--json"])
     d = json.loads(capsys.readouterr().out)
     assert code == 0 and d["stalled_strips"] > 0
+    assert d["stalled_strips"] == sum(s["past_cl_max"] for s in d["strips"])
     assert any("stall" in n for n in d["validity_notes"])
     # attached flow at cruise: no note (the lattice's section cl stays under cl_max)
     main(["evaluate", "--speed", "30", "--alpha-deg", "2", "--rpm", "tilt=6000", "--json"])

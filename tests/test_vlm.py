@@ -30,7 +30,7 @@ def _cl_alpha(model):
 )
 def test_rectangular_wing_lift_slope_matches_avl(aspect, avl):
     a = _cl_alpha(_model(wing_dict(span=aspect)))
-    assert a == pytest.approx(avl, rel=0.03)
+    assert a == pytest.approx(avl, rel=0.01)
     # Helmbold's lifting-line formula (a0 = 2 pi) is an upper bound for lifting-surface theory
     a0 = 2 * np.pi
     k = a0 / (np.pi * aspect)

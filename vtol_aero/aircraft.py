@@ -18,7 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from .airfoils import Airfoil, AirfoilError, read_coordinates
+
 __all__ = [
+    "Airfoil",
     "Body",
     "AircraftFileError",
     "Air",
@@ -41,6 +44,10 @@ DEFAULT_AIRCRAFT = "default"
 
 class AircraftFileError(ValueError):
     """An aircraft file that cannot be used, with the file, the key and the fix in the message."""
+
+
+class AvlImportNote(UserWarning):
+    """A keyword of an AVL file that was skipped or approximated (one line each)."""
 
 
 class GeometryWarning(UserWarning):
@@ -85,14 +92,28 @@ class Section:
     le: np.ndarray  # (3,) m
     chord: float  # m
     twist: float  # rad, positive leading edge up
+    airfoil: Airfoil | None = None  # None: the surface's
+    claf: float = 1.0  # lift-slope factor: dcl/dalpha = 2 pi claf (AVL's CLAF)
+    cd0: float | None = None  # profile polar; None: the surface's
+    cd2: float | None = None
+    cl_max: float | None = None
 
 
 @dataclass(frozen=True)
 class Control:
     name: str
-    hinge: float  # chord fraction of the hinge line
+    hinge: float  # chord fraction of the hinge line at the start of ``span``
     span: tuple[float, float]  # fraction of the semispan covered
-    mirror_sign: float  # +1 symmetric, -1 antisymmetric on the mirrored half
+    mirror_sign: float  # +1 symmetric, -1 antisymmetric on the mirrored half (AVL's SgnDup)
+    gain: float = 1.0  # degrees of deflection per degree of the control variable
+    hinge_end: float | None = None  # the hinge at the end of ``span`` (None: the same)
+
+    def hinge_at(self, frac: float) -> float:
+        """The hinge chord fraction at spanwise fraction ``frac`` (linear between the ends)."""
+        if self.hinge_end is None:
+            return self.hinge
+        s0, s1 = self.span
+        return self.hinge + (self.hinge_end - self.hinge) * (frac - s0) / (s1 - s0)
 
 
 @dataclass(frozen=True)
@@ -103,13 +124,26 @@ class Surface:
     panels_span: int
     spacing_span: str
     spacing_chord: str
-    naca: str | None  # 4-digit code, or None for a parabolic camber line
-    camber: float  # max camber / chord for the parabolic line (used when naca is None)
-    cd0: float
+    airfoil: Airfoil  # the sections' mean line unless a section names its own
+    cd0: float  # the sections' polar unless a section gives its own
     cd2: float
     cl_max: float
     sections: tuple[Section, ...]
     controls: tuple[Control, ...]
+    component: str = ""  # surfaces of one component see each other's vortices without a core
+
+    @property
+    def naca(self) -> str | None:
+        return self.airfoil.naca
+
+    def section_airfoil(self, i: int) -> Airfoil:
+        return self.sections[i].airfoil or self.airfoil
+
+    def section_polar(self, i: int) -> tuple[float, float, float]:
+        """``(cd0, cd2, cl_max)`` of section ``i``."""
+        s = self.sections[i]
+        return (self.cd0 if s.cd0 is None else s.cd0, self.cd2 if s.cd2 is None else s.cd2,
+                self.cl_max if s.cl_max is None else s.cl_max)
 
 
 @dataclass(frozen=True)
@@ -362,34 +396,70 @@ def _parse_air(t: dict, ctx: _Ctx) -> Air:
     )
 
 
-def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
-    _check_keys(
-        t, ctx, {"name", "section"},
-        {"mirror", "panels_chord", "panels_span", "spacing_span", "spacing_chord", "airfoil",
-         "polar", "control"},
-    )
-    name = _string(t, "name", ctx)
-    ctx = _Ctx(ctx.source, f"surface '{name}'")
-    airfoil = t.get("airfoil", {"camber": 0.0})
-    actx = ctx.sub("airfoil")
-    _check_keys(airfoil, actx, set(), {"naca", "camber"})
-    if ("naca" in airfoil) == ("camber" in airfoil):
-        raise actx.fail("naca", airfoil, "exactly one of naca or camber",
-                        'write airfoil = { naca = "2412" } or airfoil = { camber = 0.0 }')
-    naca = None
-    camber = 0.0
-    if "naca" in airfoil:
+def _parse_airfoil(airfoil: dict, actx: _Ctx, base: Path) -> Airfoil:
+    kinds = ("naca", "camber", "file", "coordinates")
+    _check_keys(airfoil, actx, set(), set(kinds))
+    given = [k for k in kinds if k in airfoil]
+    if len(given) != 1:
+        raise actx.fail("naca", airfoil, "exactly one of naca, camber, file or coordinates",
+                        'write airfoil = { naca = "2412" }, { camber = 0.02 }, '
+                        '{ file = "ag40d.dat" } or { coordinates = [[1.0, 0.0], ...] }')
+    kind = given[0]
+    if kind == "naca":
         naca = airfoil["naca"]
         if not (isinstance(naca, str) and len(naca) == 4 and naca.isdigit()):
             raise actx.fail("naca", naca, "a 4-digit NACA code as a string", 'write naca = "0012"')
         if naca[0] != "0" and naca[1] == "0":
             raise actx.fail("naca", naca, "a camber position digit 1-9 when camber is non-zero",
                             'write e.g. "2412"')
-    else:
-        camber = _number(airfoil, "camber", actx, lo=-0.15, hi=0.15)
-    polar = t.get("polar", {})
-    pctx = ctx.sub("polar")
+        return Airfoil(label=f"NACA {naca}", naca=naca)
+    if kind == "camber":
+        m = _number(airfoil, "camber", actx, lo=-0.15, hi=0.15)
+        return Airfoil(label=f"parabolic camber {m:g}", camber=m)
+    try:
+        if kind == "file":
+            name = _string(airfoil, "file", actx)
+            path = Path(name) if Path(name).is_absolute() else base / name
+            return Airfoil.from_coordinates(read_coordinates(path), label=name)
+        pts = airfoil["coordinates"]
+        ok = isinstance(pts, list) and all(
+            isinstance(q, list) and len(q) == 2 and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in q) for q in pts)
+        if not ok:
+            raise actx.fail("coordinates", pts, "a list of [x, y] pairs around the airfoil",
+                            "write coordinates = [[1.0, 0.0], [0.5, 0.06], [0.0, 0.0], ...]")
+        return Airfoil.from_coordinates(pts, label=f"{len(pts)} coordinates")
+    except AirfoilError as exc:
+        raise AircraftFileError(f"{actx.source}: key '{actx.where}': {exc}") from None
+
+
+def _parse_polar(polar: dict, pctx: _Ctx, default: tuple | None):
     _check_keys(polar, pctx, set(), {"cd0", "cd2", "cl_max"})
+    d = default or (0.0, 0.0, 1.4)
+    return (_number(polar, "cd0", pctx, nonneg=True, default=d[0]),
+            _number(polar, "cd2", pctx, nonneg=True, default=d[1]),
+            _number(polar, "cl_max", pctx, positive=True, default=d[2]))
+
+
+def _base_dir(source: str) -> Path:
+    return Path(source).parent if source not in (DEFAULT_AIRCRAFT, "<memory>") else Path.cwd()
+
+
+def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
+    _check_keys(
+        t, ctx, {"name", "section"},
+        {"mirror", "panels_chord", "panels_span", "spacing_span", "spacing_chord", "airfoil",
+         "polar", "control", "component"},
+    )
+    name = _string(t, "name", ctx)
+    ctx = _Ctx(ctx.source, f"surface '{name}'")
+    component = t.get("component", name)
+    if isinstance(component, bool) or not isinstance(component, str | int) or component == "":
+        raise ctx.fail("component", component, "a name or number shared by surfaces that are "
+                       "one component", 'write e.g. component = "wing"')
+    base = _base_dir(ctx.source)
+    airfoil = _parse_airfoil(t.get("airfoil", {"camber": 0.0}), ctx.sub("airfoil"), base)
+    cd0, cd2, cl_max = _parse_polar(t.get("polar", {}), ctx.sub("polar"), None)
     sections_raw = t["section"]
     if not isinstance(sections_raw, list) or len(sections_raw) < 2:
         raise ctx.fail("section", sections_raw, "at least two [[surface.section]] tables",
@@ -397,11 +467,18 @@ def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
     sections = []
     for i, s in enumerate(sections_raw):
         sctx = ctx.sub(f"section[{i}]")
-        _check_keys(s, sctx, {"le", "chord"}, {"twist_deg"})
+        _check_keys(s, sctx, {"le", "chord"}, {"twist_deg", "airfoil", "claf", "polar"})
+        polar = (None, None, None)
+        if "polar" in s:
+            polar = _parse_polar(s["polar"], sctx.sub("polar"), (cd0, cd2, cl_max))
         sections.append(Section(
             le=_vector(s, "le", sctx),
             chord=_number(s, "chord", sctx, positive=True, unit=" [m]"),
             twist=math.radians(_number(s, "twist_deg", sctx, default=0.0, lo=-45, hi=45)),
+            airfoil=(_parse_airfoil(s["airfoil"], sctx.sub("airfoil"), base)
+                     if "airfoil" in s else None),
+            claf=_number(s, "claf", sctx, default=1.0, lo=0.5, hi=2.0),
+            cd0=polar[0], cd2=polar[1], cl_max=polar[2],
         ))
     for i, (a, b) in enumerate(zip(sections, sections[1:], strict=False)):
         if np.linalg.norm(b.le - a.le) < 1e-9:
@@ -415,19 +492,33 @@ def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
     controls = []
     for i, c in enumerate(t.get("control", [])):
         cctx = ctx.sub(f"control[{i}]")
-        _check_keys(c, cctx, {"name"}, {"hinge", "span", "mirror_sign"})
+        _check_keys(c, cctx, {"name"}, {"hinge", "span", "mirror_sign", "gain"})
         span = _vector(c, "span", cctx, n=2, default=[0.0, 1.0])
         if not 0.0 <= span[0] < span[1] <= 1.0:
             raise cctx.fail("span", list(span), "two fractions 0 <= start < end <= 1",
                             "write e.g. span = [0.0, 1.0]")
-        sign = _number(c, "mirror_sign", cctx, default=1.0)
-        if sign not in (1.0, -1.0):
-            raise cctx.fail("mirror_sign", sign, "+1 or -1", "use 1 (elevator) or -1 (aileron)")
+        sign = _number(c, "mirror_sign", cctx, default=1.0, lo=-10.0, hi=10.0)
+        if sign == 0.0:
+            raise cctx.fail("mirror_sign", sign, "a non-zero factor (+1 symmetric, -1 "
+                            "antisymmetric)", "use 1 (elevator) or -1 (aileron)")
+        hinge = c.get("hinge", 0.75)
+        if isinstance(hinge, list):
+            h0, h1 = _vector(c, "hinge", cctx, n=2)
+            hinge_end = h1
+        else:
+            h0, hinge_end = hinge, None
+        for h in (h0, hinge_end):
+            if h is not None and (isinstance(h, bool) or not isinstance(h, int | float)
+                                  or not 0.0 <= h <= 0.99):
+                raise cctx.fail("hinge", hinge, "a chord fraction in [0, 0.99], or [start, end] "
+                                "along the control's span", "write e.g. hinge = 0.75")
         controls.append(Control(
             name=_string(c, "name", cctx),
-            hinge=_number(c, "hinge", cctx, default=0.75, lo=0.0, hi=0.99),
+            hinge=float(h0),
             span=(float(span[0]), float(span[1])),
             mirror_sign=sign,
+            gain=_number(c, "gain", cctx, default=1.0, lo=-10.0, hi=10.0),
+            hinge_end=None if hinge_end is None else float(hinge_end),
         ))
     return Surface(
         name=name,
@@ -438,13 +529,13 @@ def _parse_surface(t: dict, ctx: _Ctx) -> Surface:
                              default="cosine"),
         spacing_chord=_string(t, "spacing_chord", ctx, choices={"cosine", "uniform"},
                               default="uniform"),
-        naca=naca,
-        camber=camber,
-        cd0=_number(polar, "cd0", pctx, nonneg=True, default=0.0),
-        cd2=_number(polar, "cd2", pctx, nonneg=True, default=0.0),
-        cl_max=_number(polar, "cl_max", pctx, positive=True, default=1.4),
+        airfoil=airfoil,
+        cd0=cd0,
+        cd2=cd2,
+        cl_max=cl_max,
         sections=tuple(sections),
         controls=tuple(controls),
+        component=str(component),
     )
 
 
@@ -647,11 +738,24 @@ def read_aircraft_toml(path: str | Path = DEFAULT_AIRCRAFT) -> tuple[dict, str, 
 def load_aircraft(path: str | Path = DEFAULT_AIRCRAFT) -> Aircraft:
     """Read and validate an aircraft file; ``"default"`` gives the embedded 6-rotor tilt-rotor.
 
+    A path ending in ``.avl`` is read as an AVL geometry file (:func:`vtol_aero.avl.read_avl`,
+    with a ``.mass`` file of the same stem if there is one); each keyword it skips or
+    approximates is reported as an :class:`AvlImportNote` warning.
+
     Raises
     ------
     AircraftFileError
         If the file is missing, is not valid TOML, or breaks the format; the message names the
         file, the key and the fix.
     """
+    if Path(str(path)).suffix.lower() == ".avl":
+        from .avl import read_avl
+
+        imported = read_avl(path)
+        for note in imported.notes:
+            warnings.warn(f"{path}: {note}", AvlImportNote, stacklevel=2)
+        raw = Path(path).read_bytes()
+        return parse_aircraft(imported.data, source=str(path),
+                              sha256=hashlib.sha256(raw).hexdigest())
     data, source, sha256 = read_aircraft_toml(path)
     return parse_aircraft(data, source=source, sha256=sha256)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .aircraft import AircraftFileError, GeometryWarning
+from .aircraft import AircraftFileError, AvlImportNote, GeometryWarning, load_aircraft
 from .data import DataError, ModelFileError
 from .files import OutputError, check_outputs, replace_folder, staging_folder, write_text
 from .model import COEFFICIENTS, InputError, LowFidelityModel, PrecisionError, validity_notes
@@ -58,6 +58,9 @@ EPILOG_EVALUATE = """examples:
   vtol-aero evaluate --speed 0 --rpm hover=4500 --json
   vtol-aero evaluate my_aircraft.toml --speed 20 --rpm star=7000 --rpm port=7000 \\
       --tilt-deg tilt=45 --json
+The JSON's "strips" give the span loading strip by strip: position, chord and width, cl on the
+local and on the freestream q, c * cl (what `view` plots), the local speed over the freestream's
+(slipstreams included) and whether the strip is past its cl_max; the table prints the peak.
 """
 
 EPILOG_DATA = """examples:
@@ -141,6 +144,23 @@ EPILOG_DEMO = """examples:
 Each step is one vtol-aero command; the report lists them, so any step can be rerun alone.
 """
 
+EPILOG_IMPORT_AVL = """examples:
+  vtol-aero import-avl plane.avl -o plane.toml
+  vtol-aero import-avl plane.avl --mass plane.mass -o plane.toml
+
+Each AVL keyword that is skipped or approximated is printed as one note. Any command also reads
+plane.avl directly (with plane.mass beside it, if there is one); docs/avl.md says what maps to
+what. Rotors are not part of AVL's format: add [[rotor]] tables to the TOML written here.
+"""
+
+EPILOG_EXPORT_AVL = """examples:
+  vtol-aero export-avl -o default.avl
+  vtol-aero export-avl my_aircraft.toml -o mine.avl --mass mine.mass
+
+The lifting surfaces only (AVL has no rotors); run AVL on the file to check vtol-aero's lattice
+(benchmarks/avl_referee.py does, with AVL from the optvl package).
+"""
+
 EPILOG_VIEW = """examples:
   vtol-aero view -o geometry.png
   vtol-aero view my_aircraft.toml --speed 25 --alpha-deg 4 --rpm tilt=8000 -o mine.png
@@ -217,6 +237,7 @@ def loads_to_dict(model: LowFidelityModel, op, loads) -> dict:
                                      > np.asarray(model.vlm.strip_cl_max)))
         if model.vlm is not None else 0,
         "validity_notes": validity_notes(model, op, loads),
+        "strips": strip_loads(model, op, loads),
         "rotors": {
             n: {"thrust_N": _num(rs.thrust[i]), "torque_N_m": _num(rs.torque[i]),
                 "power_W": _num(loads.rotor_power[i]), "induced_axial_mps": _num(rs.va[i]),
@@ -224,6 +245,36 @@ def loads_to_dict(model: LowFidelityModel, op, loads) -> dict:
             for i, n in enumerate(ac.rotor_names)
         },
     }
+
+
+def strip_loads(model, op, loads) -> list[dict]:
+    """The span loading, strip by strip: where it is, its chord, its section normal-force
+    coefficient on the local and on the freestream dynamic pressure, c * cl (what ``view``
+    plots), the local onset speed over the freestream's (slipstreams included) and whether the
+    strip is past its cl_max. Freestream-based values are null in hover (V = 0)."""
+    g = model.geometry
+    if g is None:
+        return []
+    cl = np.asarray(loads.strip_cl)
+    v_local = np.asarray(loads.strip_speed)
+    v = float(op.speed)
+    out = []
+    for k in range(g.n_strips):
+        ratio = v_local[k] / v if v > 0 else None
+        out.append({
+            "surface": g.surface_names[g.strip_surface[k]],
+            "center_m": [_num(x) for x in g.strip_center[k]],
+            "chord_m": _num(g.strip_chord[k]),
+            "width_m": _num(g.strip_width[k]),
+            "cl_local": _num(cl[k]),
+            "cl_freestream": _num(cl[k] * ratio**2) if ratio is not None else None,
+            "c_cl_m": _num(g.strip_chord[k] * cl[k]),
+            "speed_ratio": _num(ratio) if ratio is not None else None,
+            "local_speed_mps": _num(v_local[k]),
+            "cl_over_cl_max": _num(abs(cl[k]) / g.strip_cl_max[k]),
+            "past_cl_max": bool(abs(cl[k]) > g.strip_cl_max[k]),
+        })
+    return out
 
 
 def _print_table(d: dict) -> None:
@@ -243,6 +294,14 @@ def _print_table(d: dict) -> None:
     for n, r in d["rotors"].items():
         print(f"{n:10s}{d['inputs']['rpm'][n]:8.0f}{f(r['thrust_N'])}{f(r['torque_N_m'])}"
               f"{f(r['power_W'])}{r['induced_axial_mps']:9.3f}{r['induced_tangential_mps']:9.3f}")
+    if d["strips"]:
+        peak = max(d["strips"], key=lambda s: s["cl_over_cl_max"])
+        y = peak["center_m"][1]
+        n_past = sum(s["past_cl_max"] for s in d["strips"])
+        print(f"\nspan loading: peak cl = {peak['cl_local']:.3f} on the local q "
+              f"({100 * peak['cl_over_cl_max']:.0f} % of cl_max) on {peak['surface']} at "
+              f"y = {y:+.3f} m; {n_past} of {len(d['strips'])} strips past cl_max "
+              "(per strip: --json)")
     for note in d["validity_notes"]:
         print(f"\nNOTE: {note}")
 
@@ -254,6 +313,44 @@ def cmd_evaluate(args) -> int:
         print(json.dumps(d, indent=2))
     else:
         _print_table(d)
+    return 0
+
+
+def cmd_import_avl(args) -> int:
+    from .aircraft import parse_aircraft
+    from .avl import aircraft_toml, read_avl
+
+    check_outputs([args.output], args.force)
+    imported = read_avl(args.avl, mass=args.mass)
+    parse_aircraft(imported.data, source=str(args.avl))  # refuse what would not load
+    write_text(Path(args.output), aircraft_toml(imported.data, args.output, imported.notes))
+    for note in imported.notes:
+        _say(args, f"vtol-aero: note: {args.avl}: {note}")
+    _say(args, f"wrote {args.output} ({len(imported.data['surface'])} surfaces; add rotors as "
+         "[[rotor]] tables)")
+    return 0
+
+
+def cmd_export_avl(args) -> int:
+    from .avl import write_avl
+
+    check_outputs([args.output], args.force)
+    ac = load_aircraft(args.aircraft)
+    if not ac.surfaces:
+        raise InputError(f"{args.aircraft}: no lifting surfaces to export. Fix: give an aircraft "
+                         "file with at least one [[surface]].")
+    outs = [args.output] + ([args.mass] if args.mass else [])
+    check_outputs(outs, args.force)
+    write_avl(ac, args.output)
+    if args.mass:
+        from .avl import write_avl_mass
+
+        write_avl_mass(ac, args.mass)
+    skipped = [f"{len(ac.rotors)} rotors"] if ac.rotors else []
+    skipped += [f"{len(ac.bodies)} bodies"] if ac.bodies else []
+    _say(args, f"wrote {args.output} ({len(ac.surfaces)} surfaces"
+         + (f"; {' and '.join(skipped)} left out: AVL has no counterpart" if skipped else "")
+         + ")")
     return 0
 
 
@@ -942,6 +1039,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_point_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_evaluate)
+    p = sub.add_parser("import-avl", help="an AVL geometry file (and .mass) as an aircraft TOML",
+                       epilog=EPILOG_IMPORT_AVL,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("avl", help="AVL .avl geometry file")
+    p.add_argument("--mass", help="AVL .mass file (default: the one beside the .avl file, if any)")
+    p.add_argument("-o", "--output", required=True, help="aircraft TOML file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_import_avl)
+    p = sub.add_parser("export-avl", help="an aircraft's lifting surfaces as an AVL .avl file",
+                       epilog=EPILOG_EXPORT_AVL,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("aircraft", nargs="?", default="default",
+                   help="aircraft TOML (or .avl) file (default: the embedded aircraft)")
+    p.add_argument("-o", "--output", required=True, help=".avl file to write")
+    p.add_argument("--mass", help="also write the mass and inertia as this AVL .mass file")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_export_avl)
     p = sub.add_parser("view", help="picture of the lattice, rotors, slipstreams and loading",
                        epilog=EPILOG_VIEW, formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_point_args(p)
@@ -1238,10 +1354,14 @@ def main(argv=None) -> int:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", GeometryWarning)
+            warnings.simplefilter("always", AvlImportNote)
             code = args.func(args)
         for w in caught:  # geometry notes: one line each, after the result
             if issubclass(w.category, GeometryWarning):
                 print(f"vtol-aero: warning: {w.message}", file=sys.stderr)
+            elif issubclass(w.category, AvlImportNote):
+                if not getattr(args, "quiet", False):
+                    print(f"vtol-aero: note: {w.message}", file=sys.stderr)
             else:
                 warnings.showwarning(w.message, w.category, w.filename, w.lineno)
         return code

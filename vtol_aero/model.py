@@ -139,6 +139,7 @@ class Loads(NamedTuple):
     rotors: RotorState
     strip_cl: jax.Array  # (n_strip,) section normal-force coefficient on the local q
     cl_max_ratio: jax.Array  # smooth max over strips of strip_cl / cl_max (> 1: a strip stalls)
+    strip_speed: jax.Array | None = None  # (n_strip,) local onset speed [m/s], slipstream in
 
 
 def _wind_axes(alpha, beta):
@@ -256,6 +257,7 @@ class LowFidelityModel(eqx.Module):
         force = jnp.zeros(3)
         moment = jnp.zeros(3)
         strip_cl = jnp.zeros((0,))
+        strip_speed = jnp.zeros((0,))
         cl_ratio = jnp.asarray(0.0)
         if self.vlm is not None:
             vl = self.vlm
@@ -275,6 +277,7 @@ class LowFidelityModel(eqx.Module):
             # profile drag strip by strip, on the local onset velocity (freestream + slipstream)
             f_strip = jax.ops.segment_sum(f_panel, vl.strip, num_segments=vl.n_strips)
             v2 = jnp.sum(v_strip**2, axis=1) + 1e-6
+            strip_speed = jnp.sqrt(v2)
             area = vl.strip_chord * vl.strip_width
             strip_cl = 2.0 * jnp.sum(f_strip * vl.strip_normal, axis=1) / (rho * v2 * area)
             cd = vl.strip_cd0 + vl.strip_cd2 * strip_cl**2
@@ -299,6 +302,7 @@ class LowFidelityModel(eqx.Module):
             coefficients_ref=coeffs_ref, power=jnp.sum(rotor_power),
             force_geom=force, moment_geom=moment, airframe_force_geom=airframe_force,
             rotor_power=rotor_power, rotors=rotors, strip_cl=strip_cl, cl_max_ratio=cl_ratio,
+            strip_speed=strip_speed,
         )
 
     def coefficients(self, op: OperatingPoint, force, moment):
@@ -452,7 +456,8 @@ def evaluate_batched(model, op: OperatingPoint, one, batch):
     axes, reshaped back (shared by the low-fidelity and the reference model)."""
     if op.speed.ndim == 0:
         return one(model, op)
-    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[op.speed.ndim:]), op)
+    n = math.prod(op.speed.shape)  # explicit: -1 is ambiguous for (batch, 0) rotor arrays
+    flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[op.speed.ndim:]), op)
     out = batch(model, flat)
     return jax.tree.map(lambda x: x.reshape(op.speed.shape + x.shape[1:]), out)
 

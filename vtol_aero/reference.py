@@ -350,7 +350,7 @@ class ReferenceModel(eqx.Module):
             v_on = v_on + self._slipstream(vl.center, axes, u_inf, rl)
         theta = vl.theta0 + vl.control_gain @ op.deflection
         normals = rotated_normals(vl, theta)
-        chords = jnp.cross(vl.span_dir, normals)
+        chords = jnp.cross(vl.hinge_axis, normals)
         vmag = jnp.sqrt(jnp.sum(v_on**2, axis=1) + 1e-9)
         vn = jnp.sum(v_on * normals, axis=1)
         vc = jnp.sum(v_on * chords, axis=1)
@@ -406,7 +406,7 @@ class ReferenceModel(eqx.Module):
         arm = vl.mid - vl.strip_center[vl.strip]
         m_c4 = jax.ops.segment_sum(jnp.cross(arm, f_panel), vl.strip, num_segments=vl.n_strips)
         moment = (jnp.sum(jnp.cross(vl.strip_center - ref, f), axis=0) + jnp.sum(m_c4, axis=0))
-        return jnp.sum(f, axis=0), moment, cl, alpha_e, resid
+        return jnp.sum(f, axis=0), moment, cl, alpha_e, resid, jnp.sqrt(2.0 * q_s / rho)
 
     def __call__(self, op: OperatingPoint) -> tuple[Loads, ReferenceDiagnostics]:
         lf = self.lowfi
@@ -423,11 +423,12 @@ class ReferenceModel(eqx.Module):
                              jnp.zeros((0, 1)), jnp.zeros((0, 1)), z, z, z)
         force = jnp.zeros(3)
         moment = jnp.zeros(3)
-        strip_cl = jnp.zeros((0,))
+        strip_cl = strip_speed = jnp.zeros((0,))
         alpha_e = jnp.zeros((0,))
         resid = jnp.asarray(0.0)
         if self.vlm is not None:
-            force, moment, strip_cl, alpha_e, resid = self._airframe(op, axes, u_inf, rl)
+            force, moment, strip_cl, alpha_e, resid, strip_speed = self._airframe(op, axes, u_inf,
+                                                                                 rl)
         f_body, m_body = self._bodies(op, axes, u_inf, rl)
         force = force + f_body
         moment = moment + m_body
@@ -447,7 +448,7 @@ class ReferenceModel(eqx.Module):
             power=jnp.sum(rotor_power), force_geom=force, moment_geom=moment,
             airframe_force_geom=airframe_force, rotor_power=rotor_power,
             rotors=RotorState(rl.thrust, rl.torque, rl.va_mean, rl.vt_mean), strip_cl=strip_cl,
-            cl_max_ratio=cl_ratio)
+            cl_max_ratio=cl_ratio, strip_speed=strip_speed)
         diag = ReferenceDiagnostics(
             bemt_residual=rl.residual, decamber_residual=resid, rotor_inplane_force=rl.inplane,
             rotor_hub_moment=rl.hub_moment, body_force=f_body, alpha_effective=alpha_e)

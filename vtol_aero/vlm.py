@@ -8,7 +8,8 @@ its LU factors and the bound-leg velocity influences are computed once in
 enter the right-hand side through rotated normals (AVL's small-angle treatment).
 
 Singularities are guarded with a vortex core of radius ``core`` [m] applied to the perpendicular
-distance, so a point on a filament gets a finite, smooth velocity.
+distance, so a point on a filament gets a finite, smooth velocity; as in AVL, the core is tiny
+within one component and two strip widths between components (:func:`build_vortex_lattice`).
 """
 
 from __future__ import annotations
@@ -36,7 +37,9 @@ def segment_velocity(p, x1, x2, core):
     """Velocity at ``p`` induced by a unit-strength straight filament from ``x1`` to ``x2``.
 
     Biot-Savart with a core on the perpendicular distance h: the 1/h^2 factor becomes
-    1/(h^2 + core^2). Shapes broadcast over leading axes; the last axis has size 3.
+    1/sqrt(h^4 + core^4), the R^4 variant of the Scully (Burnham-Hallock) core that AVL uses
+    (Leishman, *Principles of Helicopter Aerodynamics*, 2006, sec. 10.6). Shapes broadcast over
+    leading axes; the last axis has size 3.
     """
     r1 = p - x1
     r2 = p - x2
@@ -47,7 +50,7 @@ def segment_velocity(p, x1, x2, core):
     n1 = jnp.sqrt(jnp.sum(r1 * r1, axis=-1) + 1e-30)
     n2 = jnp.sqrt(jnp.sum(r2 * r2, axis=-1) + 1e-30)
     proj = jnp.sum(r0 * (r1 / n1[..., None] - r2 / n2[..., None]), axis=-1)
-    k = proj / (4.0 * jnp.pi * (cr2 + core**2 * r0_2))
+    k = proj / (4.0 * jnp.pi * jnp.sqrt(cr2**2 + core**4 * r0_2**2))
     return cr * k[..., None]
 
 
@@ -68,6 +71,7 @@ class VortexLattice(eqx.Module):
     cp: jax.Array  # (N, 3)
     normal0: jax.Array  # (N, 3)
     span_dir: jax.Array  # (N, 3)
+    hinge_axis: jax.Array  # (N, 3) the axis incidence, camber and deflections rotate normals about
     theta0: jax.Array  # (N,)
     control_gain: jax.Array  # (N, C)
     strip: jax.Array  # (N,) int
@@ -87,8 +91,22 @@ class VortexLattice(eqx.Module):
     n_strips: int = eqx.field(static=True)
 
 
+# AVL's inter-component vortex core (its VRCOREW default): a vortex of one component seen from
+# another's control point has a core of this many of the sending strip's widths, so a trailing leg
+# that passes next to another surface's control point (a tail in the wing's plane, a fin root on a
+# tail plane) does not give that surface a near-singular, mesh-dependent load
+COMPONENT_CORE_WIDTHS = 2.0
+
+
 def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> VortexLattice:
-    """Assemble and factorise the influence matrix once for a lattice geometry."""
+    """Assemble and factorise the influence matrix once for a lattice geometry.
+
+    ``core`` [m], if given, is one core radius for every pair of panels. By default a panel sees
+    the vortices of its own component with a core of 1 % of the shortest bound leg, and those of
+    another component with :data:`COMPONENT_CORE_WIDTHS` times the sending strip's width in the
+    y-z plane (AVL's rule, ``avl_doc.txt``: "AVL relaxes this requirement by employing a finite
+    core size for each vortex on a surface which is influencing a control point in another
+    surface")."""
     a = jnp.asarray(geom.a)
     b = jnp.asarray(geom.b)
     cp = jnp.asarray(geom.cp)
@@ -96,7 +114,11 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
     pts = np.concatenate([geom.a, geom.b])
     far = 1.0e3 * float(np.max(np.ptp(pts, axis=0)))
     if core is None:
-        core = 0.01 * float(np.min(np.linalg.norm(geom.b - geom.a, axis=1)))
+        own = 0.01 * float(np.min(np.linalg.norm(geom.b - geom.a, axis=1)))
+        width = np.linalg.norm((geom.b - geom.a)[:, 1:], axis=1)
+        other = np.maximum(COMPONENT_CORE_WIDTHS * width, own)
+        same = geom.component[:, None] == geom.component[None, :]
+        core = jnp.asarray(np.where(same, own, other[None, :]))
 
     def influence(points):  # (M, 3) -> (M, N, 3)
         return horseshoe_velocity(points[:, None, :], a[None], b[None], far, core)
@@ -106,7 +128,8 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
     lu, piv = jax.scipy.linalg.lu_factor(aic)
     j = jnp.asarray
     return VortexLattice(
-        a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(geom.span_dir), theta0=j(geom.theta0),
+        a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(geom.span_dir),
+        hinge_axis=j(geom.hinge_axis), theta0=j(geom.theta0),
         control_gain=j(geom.control_gain), strip=j(geom.strip),
         center=j(geom.corners.mean(axis=1)), panel_weight=j(geom.panel_weight),
         strip_chord=j(geom.strip_chord), strip_width=j(geom.strip_width),
@@ -119,10 +142,13 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
 
 
 def rotated_normals(vl: VortexLattice, theta):
-    """Panel normals rotated about the span direction by ``theta`` (N,) [rad] (positive = leading
-    edge up / trailing edge down for a surface whose span runs along +y)."""
+    """Panel normals rotated by ``theta`` (N,) [rad] about the hinge axis: the direction in the
+    panel's plane perpendicular to body x (positive = leading edge up / trailing edge down for a
+    surface whose span runs along +y). On a swept panel this is not the swept bound vortex: an
+    incidence turns the section in the x-z plane, as in AVL, so its full angle meets the
+    freestream."""
     n0 = vl.normal0
-    return n0 * jnp.cos(theta)[:, None] + jnp.cross(vl.span_dir, n0) * jnp.sin(theta)[:, None]
+    return n0 * jnp.cos(theta)[:, None] + jnp.cross(vl.hinge_axis, n0) * jnp.sin(theta)[:, None]
 
 
 def solve_circulation(vl: VortexLattice, v_cp, theta):

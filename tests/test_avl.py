@@ -1,0 +1,347 @@
+"""AVL files in and out, section mean lines, and the lattice against AVL itself (optvl).
+
+AVL (Drela & Youngren) is the reference lifting-surface code this lattice follows; the ``optvl``
+package (test extra) is AVL compiled with a Python interface, so the references below are
+computed by AVL at test time on the very file our model reads.
+"""
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import wing_dict
+
+import vtol_aero
+from vtol_aero.aircraft import AircraftFileError, AvlImportNote, parse_aircraft
+from vtol_aero.airfoils import Airfoil, naca4_camber, naca4_slope, read_coordinates
+from vtol_aero.avl import (
+    aircraft_toml,
+    avl_derivatives,
+    read_avl,
+    read_avl_mass,
+    write_avl,
+    write_avl_mass,
+)
+from vtol_aero.avl import derivatives as _derivatives
+
+DATA = Path(__file__).parent / "data"
+REFEREE = DATA / "referee.avl"
+
+HEADER = """test
+0.0
+0 0 0.0
+2.0 0.5 4.0
+0.1 0.0 0.0
+"""
+
+
+def _write(tmp_path, text, name="plane.avl"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _load(path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AvlImportNote)
+        return vtol_aero.load_aircraft(path)
+
+
+# --------------------------------------------------------------------------------------------
+# reading AVL files
+# --------------------------------------------------------------------------------------------
+def test_import_applies_scale_translate_angle_and_duplicate(tmp_path):
+    p = _write(tmp_path, HEADER + """SURFACE
+Wing
+4 1.0
+YDUPLICATE
+0.0
+SCALE
+2.0 1.0 0.5
+TRANSLATE
+0.1 0.0 0.2
+ANGLE
+1.5
+SECTION
+0.0 0.0 0.0 0.5 2.0 5 1.0
+CONTROL
+flap 1.0 0.7 0. 0. 0. 1
+SECTION
+0.1 1.0 0.2 0.4 0.0 7 1.0
+CONTROL
+flap 1.0 0.7 0. 0. 0. 1
+CONTROL
+aileron 2.0 0.8 0. 0. 0. -1
+SECTION
+0.2 2.0 0.4 0.3 -1.0
+CONTROL
+aileron 2.0 0.8 0. 0. 0. -1
+""")
+    ac = _load(p)
+    (srf,) = ac.surfaces
+    # avl_doc.txt: section points are scaled, then translated; chords scale with Xscale; ANGLE
+    # adds to every section's incidence
+    np.testing.assert_allclose([s.le for s in srf.sections],
+                               [[0.1, 0.0, 0.2], [0.3, 1.0, 0.3], [0.5, 2.0, 0.4]])
+    np.testing.assert_allclose([s.chord for s in srf.sections], [1.0, 0.8, 0.6])
+    np.testing.assert_allclose(np.degrees([s.twist for s in srf.sections]), [3.5, 1.5, 0.5])
+    assert srf.mirror and srf.panels_span == 12 and srf.panels_chord == 4  # Nspan 5 + 7
+    # controls act between the sections that declare them: the fraction of the semispan is
+    # the y-z arc length, here |(1.0, 0.1)| of |(1.0, 0.1)| + |(1.0, 0.1)|, i.e. one half
+    flap, aileron = srf.controls
+    assert (flap.name, flap.span, flap.hinge, flap.mirror_sign) == ("flap", (0.0, 0.5), 0.7, 1.0)
+    assert aileron.span == (0.5, 1.0) and aileron.gain == 2.0 and aileron.mirror_sign == -1.0
+
+
+def test_mass_file_gives_total_mass_cg_and_inertia_about_it(tmp_path):
+    m = _write(tmp_path, """# two point masses on a line and a plate, in grams and centimetres
+Lunit = 0.01 m
+Munit = 0.001 kg
+rho = 0.001225
+*   1.    1.    1.    1.    1.    1.    1.
++   0.    0.    0.    0.    0.    0.    0.
+ 1000.  -50.  0.  0.                  ! 1 kg at x = -0.5 m
+ 1000.   50.  0.  0.                  ! 1 kg at x = +0.5 m
+ 2000.    0.  0.  0.   2e5  4e5  6e5  ! 2 kg at the middle, own inertia [g cm^2]
+""", "plane.mass")
+    out = read_avl_mass(m)
+    assert out["lunit"] == 0.01
+    assert out["mass"]["mass"] == pytest.approx(4.0)
+    np.testing.assert_allclose(out["mass"]["cg"], [0.0, 0.0, 0.0], atol=1e-12)
+    # parallel axes: the two end masses add m d^2 = 2 x 1 x 0.5^2 about y and z, none about x;
+    # the plate's own (2, 4, 6) 1e5 g cm^2 are (0.02, 0.04, 0.06) kg m^2
+    np.testing.assert_allclose(out["mass"]["inertia"], [0.02, 0.5 + 0.04, 0.5 + 0.06])
+    assert out["air"]["density"] == pytest.approx(1.225)  # g/cm^3 -> kg/m^3
+
+
+def test_a_mass_file_beside_the_avl_file_sets_units_and_mass(tmp_path):
+    text = HEADER + """SURFACE
+W
+4 1.0 8 1.0
+YDUPLICATE
+0.0
+SECTION
+0.0 0.0 0.0 50.0 0.0
+SECTION
+0.0 200.0 0.0 50.0 0.0
+"""
+    p = _write(tmp_path, text)
+    _write(tmp_path, "Lunit = 0.01 m\nMunit = 1.0 kg\n 3.0 10.0 0.0 0.0\n", "plane.mass")
+    ac = _load(p)
+    assert ac.surfaces[0].sections[1].le[1] == pytest.approx(2.0)  # 200 cm
+    assert ac.reference.area == pytest.approx(2.0e-4)  # Sref 2.0 in cm^2
+    assert ac.mass.mass == 3.0 and ac.mass.cg[0] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("body, line, words", [
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1 0\nSECTION\n0 1 0 1 0\nCONTROL\n"
+     "flap 1 -0.3 0 0 0 1\n", 14, ["leading-edge", "Xhinge"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1 0\nAFILE\nmissing.dat\nSECTION\n0 1 0 1 0\n",
+     12, ["AFILE", "missing.dat", "not found"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1 0\nNACA\n23012\nSECTION\n0 1 0 1 0\n",
+     12, ["NACA", "23012", "4-digit"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nYDUPLICATE\n1.0\nSECTION\n0 0 0 1 0\nSECTION\n0 1 0 1 0\n",
+     10, ["YDUPLICATE", "Y = 0"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSEKTION\n0 0 0 1 0\n", 9, ["SEKTION", "keyword"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1\n", 10, ["Xle Yle Zle Chord Ainc"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1 0\n", 6, ["1 SECTION", "two sections"]),
+    ("SURFACE\nW\n4 1.0 8 1.0\nSECTION\n0 0 0 1 0\nCONTROL\nail 1 0.7 0 0 0 -1\nSECTION\n"
+     "0 1 0 1 0\nCONTROL\nail 2 0.7 0 0 0 -1\n", 16, ["gain", "varies"]),
+])
+def test_malformed_avl_files_name_the_line_and_the_fix(tmp_path, body, line, words):
+    p = _write(tmp_path, HEADER + body)
+    with pytest.raises(AircraftFileError) as err:
+        read_avl(p)
+    msg = str(err.value)
+    assert f"line {line}:" in msg and "Fix:" in msg, msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_ground_plane_is_refused_and_skipped_keywords_are_noted(tmp_path):
+    with pytest.raises(AircraftFileError, match="line 3: iZsym = 1"):
+        read_avl(_write(tmp_path, "t\n0.0\n0 1 -0.5\n1 1 1\n0 0 0\n"))
+    p = _write(tmp_path, HEADER.replace("0.0\n0 0", "0.3\n0 0") + """BODY
+Fuse
+10 1.0
+BFIL
+fuse.dat
+SURFACE
+W
+4 1.0 8 1.0
+INDEX
+1
+NOWAKE
+SECTION
+0 0 0 1 0
+SECTION
+0 1 0 1 0
+""")
+    notes = read_avl(p).notes
+    for word, n in (("Mach 0.3", 2), ("BODY 'Fuse'", 6), ("COMPONENT/INDEX", 14),
+                    ("NOWAKE", 16)):
+        assert any(word in x and f"line {n}" in x for x in notes), (word, notes)
+
+
+def test_imported_toml_loads_as_the_avl_file_does(tmp_path):
+    imported = read_avl(REFEREE)
+    out = tmp_path / "referee.toml"
+    out.write_text(aircraft_toml(imported.data, out, imported.notes))
+    from_toml = vtol_aero.LowFidelityModel(vtol_aero.load_aircraft(out))
+    from_avl = vtol_aero.LowFidelityModel(_load(REFEREE))
+    a, b = _derivatives(from_toml), _derivatives(from_avl)
+    for k in a:
+        assert a[k] == pytest.approx(b[k], rel=1e-12, abs=1e-15), k
+
+
+def test_default_aircraft_survives_export_and_import(tmp_path):
+    ac = vtol_aero.load_aircraft("default")
+    write_avl(ac, tmp_path / "d.avl")
+    write_avl_mass(ac, tmp_path / "d.mass")
+    back = _load(tmp_path / "d.avl")
+    assert back.mass.mass == ac.mass.mass
+    np.testing.assert_allclose(back.mass.inertia, ac.mass.inertia)
+    # the rotors stay behind: props off, the lattice is the same (a linear model: two incidences,
+    # a sideslip and a deflection pin every coefficient and derivative)
+    points = dict(speed=np.full(3, 20.0), alpha_deg=np.array([0.0, 5.0, 2.0]),
+                  beta_deg=np.array([0.0, 0.0, 3.0]),
+                  deflect_deg={"elevator": np.array([0.0, 0.0, 4.0])})
+    a = vtol_aero.LowFidelityModel(ac).evaluate(**points).coefficients
+    b = vtol_aero.LowFidelityModel(back).evaluate(**points).coefficients
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# mean lines
+# --------------------------------------------------------------------------------------------
+def _naca4_outline(code, n=81):
+    """A NACA 4-digit outline with its thickness (Abbott & von Doenhoff sec. 6.4) laid off
+    vertically from the mean line, so the mean of the two surfaces at any x is the mean line
+    exactly and the nose is the mean line's leading edge (0, 0)."""
+    t = int(code[2:]) / 100
+    x = 0.5 * (1 - np.cos(np.linspace(0.0, np.pi, n)))
+    yt = 5 * t * (0.2969 * np.sqrt(x) - 0.1260 * x - 0.3516 * x**2 + 0.2843 * x**3
+                  - 0.1015 * x**4)  # the closed-trailing-edge coefficient
+    yc = naca4_camber(code, x)
+    upper, lower = np.stack([x, yc + yt], 1), np.stack([x, yc - yt], 1)
+    return np.concatenate([upper[::-1], lower[1:]])
+
+
+@pytest.mark.parametrize("fmt", ["selig", "lednicer"])
+def test_mean_line_from_coordinates_is_the_naca_mean_line(tmp_path, fmt):
+    xy = _naca4_outline("4412")
+    p = tmp_path / "naca4412.dat"
+    if fmt == "selig":
+        p.write_text("NACA 4412\n" + "\n".join(f"{a:.6f} {b:.6f}" for a, b in xy))
+    else:
+        up, lo = xy[:81][::-1], xy[80:]
+        p.write_text("NACA 4412\n81. 81.\n\n" + "\n".join(f"{a:.6f} {b:.6f}" for a, b in up)
+                     + "\n\n" + "\n".join(f"{a:.6f} {b:.6f}" for a, b in lo))
+    af = Airfoil.from_coordinates(read_coordinates(p), "naca4412.dat")
+    x = np.linspace(0.05, 0.95, 19)
+    np.testing.assert_allclose(af.height(x), naca4_camber("4412", x), atol=2e-4)
+    # the slope away from the kink of the NACA mean line at x = p = 0.4 (its second derivative
+    # jumps there, and the interpolant rounds the corner)
+    far = np.abs(x - 0.4) > 0.08
+    np.testing.assert_allclose(af.slope(x[far]), naca4_slope("4412", x[far]), atol=0.01)
+
+
+def test_bad_coordinate_files_say_line_and_fix(tmp_path):
+    p = tmp_path / "bad.dat"
+    p.write_text("name\n1.0 0.0\n0.5 zero\n")
+    with pytest.raises(ValueError, match=r"line 3.*two numbers"):
+        read_coordinates(p)
+    p.write_text("name\n1.0 0.0\n0.0 0.0\n")
+    with pytest.raises(ValueError, match="at least 5"):
+        read_coordinates(p)
+
+
+# --------------------------------------------------------------------------------------------
+# the lattice against analytic limits
+# --------------------------------------------------------------------------------------------
+def _cl0_and_slope(d):
+    m = vtol_aero.LowFidelityModel(parse_aircraft(d))
+    r = _derivatives(m)
+    return r["CL"], r["CLa"], r
+
+
+def test_zero_lift_angle_of_camber_is_thin_airfoil_theory():
+    # thin-airfoil theory: a parabolic mean line of camber m has alpha_L0 = -2 m, and an
+    # untwisted wing of any aspect ratio keeps its sections' zero-lift angle (lifting line);
+    # the lumped-vortex panels reproduce it when the slope is taken at the control point
+    m = 0.04
+    d = wing_dict(span=40.0, panels_chord=6, panels_span=12)
+    d["surface"][0]["airfoil"] = {"camber": m}
+    cl0, cla, _ = _cl0_and_slope(d)
+    assert -cl0 / cla == pytest.approx(-2 * m, rel=0.01)
+
+
+def test_flap_effectiveness_is_thin_airfoil_theory():
+    # a full-span flap of chord fraction cf on a high-aspect-ratio wing: dCL/d delta over dCL/d
+    # alpha is the 2-D effectiveness tau = 1 - (theta_f - sin theta_f) / pi with
+    # cos theta_f = 2 cf - 1 (Glauert); the hinge at 0.72 lies inside a panel (24 uniform
+    # panels), and the lattice converges to tau from below as the panels shrink
+    d = wing_dict(span=40.0, panels_chord=24, panels_span=10, spacing="uniform")
+    d["surface"][0]["control"] = [{"name": "flap", "hinge": 0.72}]
+    _, cla, r = _cl0_and_slope(d)
+    th = math.acos(2 * 0.28 - 1)
+    tau = 1 - (th - math.sin(th)) / math.pi
+    assert r["dCL/dflap"] * 180 / math.pi / cla == pytest.approx(tau, rel=0.02)
+
+
+def test_swept_hinge_turns_the_flow_by_cos_sweep():
+    # a control turns its part of the chord about the hinge line (AVL: XYZhvec = 0); on a hinge
+    # swept by L the normal's streamwise tilt is delta cos(L). An incidence change turns the
+    # chord in the x-z plane, exactly as alpha does on a planar wing. So an all-moving surface
+    # (hinge 0: its hinge line is the 45-deg swept leading edge) gives cos(45 deg) of CL_alpha.
+    secs = [{"le": [0.0, 0.0, 0.0], "chord": 1.0}, {"le": [4.0, 4.0, 0.0], "chord": 1.0}]
+    d = wing_dict(span=8.0, panels_chord=10, panels_span=20, spacing="uniform", sections=secs)
+    d["surface"][0]["control"] = [{"name": "whole", "hinge": 0.0}]
+    _, cla, r = _cl0_and_slope(d)
+    assert r["dCL/dwhole"] * 180 / math.pi == pytest.approx(cla * math.cos(math.pi / 4),
+                                                            rel=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# AVL itself as the referee (optvl, a test extra)
+# --------------------------------------------------------------------------------------------
+def _avl(path):
+    pytest.importorskip("optvl")
+    return avl_derivatives(path)
+
+
+# the issue's targets: 2 % on lift slopes, 4 % on moment and control derivatives
+TOLERANCE = {"CL": 0.02, "CLa": 0.02, "Cm": 0.04, "Cma": 0.04, "CYb": 0.04, "Cnb": 0.04,
+             "dCL/delevator": 0.04, "dCm/delevator": 0.04, "dCl/daileron": 0.04,
+             "dCY/drudder": 0.04, "dCn/drudder": 0.04}
+
+
+def test_referee_aircraft_agrees_with_avl():
+    avl = _avl(REFEREE)
+    ours = _derivatives(vtol_aero.LowFidelityModel(_load(REFEREE)))
+    bad = {k: (ours[k], avl[k]) for k, tol in TOLERANCE.items()
+           if abs(ours[k] - avl[k]) > tol * abs(avl[k])}
+    assert not bad, bad
+
+
+def test_tapered_washout_and_camber_agree_with_avl(tmp_path):
+    # a 2:1 taper twisted +2 to -2 deg: the lofted (chord-weighted) incidence; with NACA 2412
+    # sections the camber's zero-lift CL, both at alpha = 0
+    text = HEADER + """SURFACE
+Wing
+8 1.0 24 1.0
+YDUPLICATE
+0.0
+SECTION
+0.0 0.0 0.0 0.8 2.0
+{af}SECTION
+0.1 1.5 0.0 0.4 -2.0
+{af}"""
+    for af in ("", "NACA\n2412\n"):
+        p = _write(tmp_path, text.format(af=af), f"taper{len(af)}.avl")
+        avl = _avl(p)
+        ours = _derivatives(vtol_aero.LowFidelityModel(_load(p)))
+        assert ours["CL"] == pytest.approx(avl["CL"], rel=0.01)
+        assert ours["CLa"] == pytest.approx(avl["CLa"], rel=0.01)
