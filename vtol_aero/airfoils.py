@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 __all__ = ["Airfoil", "AirfoilError", "naca4_camber", "naca4_slope", "read_coordinates",
            "mean_line"]
@@ -139,6 +138,16 @@ def mean_line(xy: np.ndarray, source: str = "<coordinates>") -> tuple[np.ndarray
     return x, z - (z[0] + (z[-1] - z[0]) * x)  # exactly zero at both ends of the chord
 
 
+def _pchip(x, z):
+    # imported here, not with the module: importing scipy.interpolate starts OpenBLAS's threads,
+    # and a corridor or sweep worker that unpickles an Aircraft before pinning itself to a core
+    # would keep those threads free on every core (sched_setaffinity pins one thread only); two
+    # such workers ran their rows 5-7x slower
+    from scipy.interpolate import PchipInterpolator
+
+    return PchipInterpolator(x, z)
+
+
 @dataclass(frozen=True, eq=False)
 class Airfoil:
     """A section's mean line. ``label`` says where it came from (for messages and ``view``)."""
@@ -170,7 +179,7 @@ class Airfoil:
         if self.naca is not None:
             return naca4_camber(self.naca, x)
         if self.line_z is not None:
-            return PchipInterpolator(self.line_x, self.line_z)(x)
+            return _pchip(self.line_x, self.line_z)(x)
         return 4.0 * self.camber * x * (1.0 - x)
 
     def slope(self, x) -> np.ndarray:
@@ -179,5 +188,5 @@ class Airfoil:
         if self.naca is not None:
             return naca4_slope(self.naca, x)
         if self.line_z is not None:
-            return PchipInterpolator(self.line_x, self.line_z).derivative()(x)
+            return _pchip(self.line_x, self.line_z).derivative()(x)
         return 4.0 * self.camber * (1.0 - 2.0 * x)
