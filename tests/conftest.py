@@ -9,6 +9,15 @@ import os
 import shutil
 import tempfile
 
+# One core per xdist worker, when there are as many cores as workers: before jax starts its thread
+# pool, so each worker's XLA runs on its own core instead of every worker's threads contending for
+# all of them (the CLI runs and worker processes a test starts inherit the core)
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity"):
+    _cores = sorted(os.sched_getaffinity(0))
+    if 1 < int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0")) <= len(_cores):
+        os.sched_setaffinity(0, {_cores[int(_WORKER[2:]) % len(_cores)]})
+
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its configuration
     _CACHE = tempfile.mkdtemp(prefix="vtol-aero-tests-jax-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE

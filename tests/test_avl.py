@@ -185,6 +185,7 @@ SECTION
         assert any(word in x and f"line {n}" in x for x in notes), (word, notes)
 
 
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
 def test_imported_toml_loads_as_the_avl_file_does(tmp_path):
     imported = read_avl(REFEREE)
     out = tmp_path / "referee.toml"
@@ -267,6 +268,7 @@ def _cl0_and_slope(d):
     return r["CL"], r["CLa"], r
 
 
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
 def test_zero_lift_angle_of_camber_is_thin_airfoil_theory():
     # thin-airfoil theory: a parabolic mean line of camber m has alpha_L0 = -2 m, and an
     # untwisted wing of any aspect ratio keeps its sections' zero-lift angle (lifting line);
@@ -278,6 +280,7 @@ def test_zero_lift_angle_of_camber_is_thin_airfoil_theory():
     assert -cl0 / cla == pytest.approx(-2 * m, rel=0.01)
 
 
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
 def test_flap_effectiveness_is_thin_airfoil_theory():
     # a full-span flap of chord fraction cf on a high-aspect-ratio wing: dCL/d delta over dCL/d
     # alpha is the 2-D effectiveness tau = 1 - (theta_f - sin theta_f) / pi with
@@ -291,6 +294,7 @@ def test_flap_effectiveness_is_thin_airfoil_theory():
     assert r["dCL/dflap"] * 180 / math.pi / cla == pytest.approx(tau, rel=0.02)
 
 
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
 def test_swept_hinge_turns_the_flow_by_cos_sweep():
     # a control turns its part of the chord about the hinge line (AVL: XYZhvec = 0); on a hinge
     # swept by L the normal's streamwise tilt is delta cos(L). An incidence change turns the
@@ -326,6 +330,7 @@ def test_referee_aircraft_agrees_with_avl():
     assert not bad, bad
 
 
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
 def test_tapered_washout_and_camber_agree_with_avl(tmp_path):
     # a 2:1 taper twisted +2 to -2 deg: the lofted (chord-weighted) incidence; with NACA 2412
     # sections the camber's zero-lift CL, both at alpha = 0

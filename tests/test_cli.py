@@ -34,6 +34,7 @@ def test_evaluate_json_is_consistent_with_the_python_api():
     assert d["coefficients"]["CL"] == pytest.approx(d["forces_wind_N"]["lift"] / (q * 0.9))
 
 
+@pytest.mark.slow  # three CLI runs; the fast tier checks evaluate --json above
 def test_evaluate_json_gives_the_span_loading():
     # props off: the strips' normal forces add up to the lattice's lift (the in-plane
     # Kutta-Joukowski and profile-drag parts tilt it by alpha, hence the tolerance)

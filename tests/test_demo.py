@@ -1,5 +1,6 @@
-"""``vtol-aero demo --quick``: every artefact exists and the report's numbers are the CSVs'
-(issue 5). The CSV numbers are recomputed here with numpy, independently of the report code."""
+"""``vtol-aero demo --smoke`` (the quick demo's steps with the least work): every artefact
+exists and the report's numbers are the CSVs' (issue 5). The CSV numbers are recomputed here
+with numpy, independently of the report code."""
 
 import csv
 import json
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from vtol_aero.cli import main
+from vtol_aero.demo import BUDGETS
 
 
 class _Tables(HTMLParser):
@@ -61,9 +63,10 @@ def _csv(path):
 
 
 @pytest.mark.slow
-def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_path):
+def test_demo_writes_every_artefact_and_the_report_matches_the_csvs(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "-o", str(out), "--workers", "1"]) == 0
+    assert main(["demo", "--smoke", "-o", str(out), "--workers", "1"]) == 0
+    n_verify = len(BUDGETS["smoke"]["verify_speeds"].split(","))
     for f in ("report.html", "run.json", "geometry.png", "comparison/rmse.png",
               "comparison/scatter.png", "comparison/convergence.png", "comparison/rmse.csv",
               "trim_lowfi.csv", "trim_piml-a.csv", "corridor.png", "corridor.csv",
@@ -73,11 +76,11 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
               "models/piml-b/weights.npz", "models/ann/model.json"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     run = json.loads((out / "run.json").read_text())
-    assert run["seed"] == 0 and run["mode"] == "quick" and "jax" in run["versions"]
-    assert run["command"].startswith("vtol-aero demo --quick")
+    assert run["seed"] == 0 and run["mode"] == "smoke" and "jax" in run["versions"]
+    assert run["command"].startswith("vtol-aero demo --smoke")
     assert all(s["exit_code"] in (0, 1) and not s["error"] for s in run["steps"])
     report = (out / "report.html").read_text()
-    assert "Quick mode" in report and "SYNTHETIC" in report
+    assert "Smoke mode" in report and "SYNTHETIC" in report
     p = _Tables()
     p.feed(report)
     t = p.tables
@@ -115,7 +118,7 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     # 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
     v = _csv(out / "verify.csv")
     assert set(v["model"]) == {"lowfi", "piml-a", "piml-b", "ann"}
-    assert len(t["verify"]) - 1 == len(v["model"]) == 12
+    assert len(t["verify"]) - 1 == len(v["model"]) == 4 * n_verify
     for shown, k in zip(t["verify"][1:], range(len(v["model"])), strict=True):
         assert shown[2] == v["verdict"][k]
         if v["verdict"][k] in ("holds", "fails"):
@@ -125,8 +128,8 @@ def test_demo_quick_writes_every_artefact_and_the_report_matches_the_csvs(tmp_pa
     # refine: its verify.csv is the report's table; 'holds' = within 1 % and 3 % (recomputed)
     rv = _csv(out / "refine" / "verify.csv")
     assert (out / "refine" / "model" / "refined.json").is_file()
-    assert len(t["refine"]) - 1 == len(np.atleast_1d(rv["verdict"])) == 3
-    for shown, k in zip(t["refine"][1:], range(3), strict=True):
+    assert len(t["refine"]) - 1 == len(np.atleast_1d(rv["verdict"])) == n_verify
+    for shown, k in zip(t["refine"][1:], range(n_verify), strict=True):
         verdict = np.atleast_1d(rv["verdict"])[k]
         assert shown[4] == verdict
         if verdict in ("holds", "fails"):

@@ -140,6 +140,7 @@ stops when every trim holds (exit 0) or the budget is spent (exit 1). OUT gets m
 EPILOG_DEMO = """examples:
   vtol-aero demo                      # ~8 minutes on 2 cores; open vtol-aero-demo/report.html
   vtol-aero demo --quick -o try       # ~4 minutes, smaller budgets (stated in the report)
+  vtol-aero demo --smoke -o check     # ~2 minutes: every step runs, the numbers mean nothing
   vtol-aero demo --seed 3 -o seed3    # another training seed
 Each step is one vtol-aero command; the report lists them, so any step can be rerun alone.
 """
@@ -1017,8 +1018,10 @@ def cmd_demo(args) -> int:
     from .demo import run_demo
 
     _workers(args.workers)  # a bad value fails here, before minutes of training
-    return run_demo(args.output, quick=args.quick, seed=args.seed, workers=args.workers,
-                    argv=args.argv)
+    if args.quick and args.smoke:
+        raise InputError("demo: --quick and --smoke together; give one (--smoke is smaller).")
+    return run_demo(args.output, seed=args.seed, workers=args.workers, argv=args.argv,
+                    mode="smoke" if args.smoke else "quick" if args.quick else "full")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1031,6 +1034,8 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-o", "--output", default="vtol-aero-demo", help="output folder")
     p.add_argument("--quick", action="store_true", help="smaller budgets: about 4 minutes")
+    p.add_argument("--smoke", action="store_true", help="the least work that runs every step "
+                   "(about 2 minutes): checks an installation, means nothing")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--workers", default="auto", help="processes for the corridor")
     p.set_defaults(func=cmd_demo)

@@ -38,7 +38,9 @@ from pathlib import Path
 
 __all__ = ["run_demo", "BUDGETS"]
 
-# (full, quick): what each step may spend. Steps and budgets are stated in the report.
+# what each step may spend, per mode; steps and budgets are stated in the report. "smoke" runs
+# every step with the least work that still exercises it: a check that an installation works end
+# to end (and the suite's check that the report is the CSVs), not a result.
 BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
              "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
@@ -48,7 +50,11 @@ BUDGETS = {
               "speeds": "0:45:5", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
               "verify_speeds": "0,15,35", "refine_budget": 12,
               "refine_rounds": 4},
+    "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
+              "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
+              "verify_speeds": "15,35", "refine_budget": 2, "refine_rounds": 1},
 }
+MODES = tuple(BUDGETS)
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
 FINAL_SPEED = 35.0
 
@@ -164,9 +170,16 @@ def _versions() -> dict:
 
 
 def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: str = "auto",
-             argv=None) -> int:
+             argv=None, mode: str | None = None) -> int:
     """Run every step into the folder ``out``; write ``report.html`` and ``run.json``.
-    Returns 0 when every step ran (an infeasible trim is a result, not a failure), else 1."""
+    ``mode`` is one of :data:`MODES` ("full", "quick", "smoke"; default "quick" if ``quick``
+    else "full"). Returns 0 when every step ran (an infeasible trim is a result, not a
+    failure), else 1."""
+    mode = mode or ("quick" if quick else "full")
+    if mode not in BUDGETS:
+        from .model import InputError
+
+        raise InputError(f"demo: mode {mode!r}; expected one of {list(BUDGETS)}.")
     import shutil
 
     from .files import replace_folder, staging_folder
@@ -175,16 +188,15 @@ def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: 
     _check_target(final)
     out = staging_folder(final)  # every step writes here; the old results stay whole meanwhile
     try:
-        return _run(final, out, quick, seed, workers, argv, replace_folder)
+        return _run(final, out, mode, seed, workers, argv, replace_folder)
     finally:
         if out.exists():
             shutil.rmtree(out, ignore_errors=True)
 
 
-def _run(final: Path, out: Path, quick, seed, workers, argv, replace_folder) -> int:
+def _run(final: Path, out: Path, mode, seed, workers, argv, replace_folder) -> int:
     from .cli import main as cli_main
 
-    mode = "quick" if quick else "full"
     steps = _steps(out, mode, seed, workers)
     for st in steps:
         st.shown, st.staging = str(final), str(out)
@@ -414,10 +426,13 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
                      f"{_body(body)}</section>")
     v = record["versions"]
     versions = ", ".join(f"{k} {html.escape(str(x))}" for k, x in v.items())
-    mode_note = ("<p class='note'><b>Quick mode:</b> smaller budgets than the full demo "
+    mode_note = {
+        "quick": "<p class='note'><b>Quick mode:</b> smaller budgets than the full demo "
                  "(fewer training steps, a coarser corridor grid, fewer collocation nodes); the "
-                 "numbers are for trying the chain, not for quoting.</p>"
-                 if record["mode"] == "quick" else "")
+                 "numbers are for trying the chain, not for quoting.</p>",
+        "smoke": "<p class='note'><b>Smoke mode:</b> the least work that runs every step, to "
+                 "check an installation end to end; the models are barely trained and the "
+                 "numbers mean nothing.</p>"}.get(record["mode"], "")
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>vtol-aero demo report</title>
 <style>
