@@ -138,7 +138,7 @@ stops when every trim holds (exit 0) or the budget is spent (exit 1). OUT gets m
 """
 
 EPILOG_DEMO = """examples:
-  vtol-aero demo                      # ~8 minutes on 2 cores; open vtol-aero-demo/report.html
+  vtol-aero demo                      # ~7 minutes on 2 cores; open vtol-aero-demo/report.html
   vtol-aero demo --quick -o try       # ~4 minutes, smaller budgets (stated in the report)
   vtol-aero demo --smoke -o check     # ~2 minutes: every step runs, the numbers mean nothing
   vtol-aero demo --seed 3 -o seed3    # another training seed

@@ -52,7 +52,7 @@ BUDGETS = {
               "refine_rounds": 4},
     "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
               "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
-              "verify_speeds": "15,35", "refine_budget": 2, "refine_rounds": 1},
+              "verify_speeds": "35", "refine_budget": 2, "refine_rounds": 1},
 }
 MODES = tuple(BUDGETS)
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
