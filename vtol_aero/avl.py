@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .aircraft import Aircraft, AircraftFileError
+from .lattice import section_fractions
 
 __all__ = ["AvlImport", "read_avl", "read_avl_mass", "write_avl", "write_avl_mass",
            "aircraft_toml"]
@@ -146,14 +147,6 @@ def _polar_from_cdcl(vals: list[float], where: str, notes: list[str]) -> dict:
 
 def _round(v: float) -> float:
     return float(f"{v:.10g}")  # a least-squares fit's last-bit noise out of the TOML
-
-
-def _t_fractions(le: np.ndarray) -> np.ndarray:
-    """Each section's fraction of the semispan, as the lattice measures it (y-z arc length)."""
-    seg = np.linalg.norm(np.diff(le[:, 1:], axis=0), axis=1)
-    if np.any(seg < 1e-12):
-        seg = np.linalg.norm(np.diff(le, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)]) / np.sum(seg)
 
 
 def read_avl_mass(path: str | Path) -> dict:
@@ -381,7 +374,7 @@ def _read_surface(L: _Lines, kw_line: int, lu: float, iysym: int, notes: list[st
     srf["spacing_span"] = _spacing(sspace, f"line {kw_line} (surface '{name}')", notes)
     if surface_polar is not None:
         srf["polar"] = surface_polar
-    t = _t_fractions(le)
+    t = section_fractions(le)
     out_sections = []
     for s, x, c in zip(sections, le, chords, strict=True):
         d = {"le": [float(v) for v in x], "chord": float(c),
@@ -582,15 +575,13 @@ def write_avl_mass(aircraft: Aircraft, path: str | Path | None = None) -> str:
 
 
 def _surface_avl(srf) -> list[str]:
-    from .lattice import _section_t
-
     out = ["#" + "=" * 60, "SURFACE", srf.name,
            f"{srf.panels_chord} {_avl_spacing(srf.spacing_chord):.1f} {srf.panels_span} "
            f"{_avl_spacing(srf.spacing_span):.1f}   ! Nchord Cspace Nspan Sspace"]
     if srf.mirror:
         out += ["YDUPLICATE", "0.0"]
     cd0, cd2, clm = srf.cd0, srf.cd2, srf.cl_max
-    t_sec = _section_t(srf)
+    t_sec = section_fractions([s.le for s in srf.sections])
     cuts = sorted({float(v) for c in srf.controls for v in c.span} | set(t_sec.tolist()))
     le = np.array([s.le for s in srf.sections])
     ch = np.array([s.chord for s in srf.sections])

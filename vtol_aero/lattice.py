@@ -14,7 +14,7 @@ import numpy as np
 from .aircraft import Aircraft, Surface
 from .airfoils import naca4_camber
 
-__all__ = ["LatticeGeometry", "build_lattice_geometry", "naca4_camber"]
+__all__ = ["LatticeGeometry", "build_lattice_geometry", "naca4_camber", "section_fractions"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,13 +89,18 @@ def _section_slopes(surface: Surface, x_cp: np.ndarray) -> np.ndarray:
                        for i in range(len(surface.sections))])
 
 
-def _section_t(surface: Surface) -> np.ndarray:
-    """Each section's fraction of the semispan (arc length in the y-z plane)."""
-    le = np.array([s.le for s in surface.sections])
+def section_fractions(le: np.ndarray) -> np.ndarray:
+    """Each section's fraction of the semispan, from the sections' leading edges ``(n, 3)``: the
+    arc length in the y-z plane (what control spans and strip stations are measured in)."""
+    le = np.asarray(le, dtype=float)
     seg = np.linalg.norm(np.diff(le[:, 1:], axis=0), axis=1)
     if np.any(seg < 1e-9):  # sections stacked in x only: fall back to the 3-D length
         seg = np.linalg.norm(np.diff(le, axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(seg)]) / np.sum(seg)
+
+
+def _section_t(surface: Surface) -> np.ndarray:
+    return section_fractions([s.le for s in surface.sections])
 
 
 def _snapped(t: np.ndarray, targets) -> np.ndarray:
