@@ -62,7 +62,7 @@ def main():
           f"{'solve s':>7s} {'model s':>7s} {'J evals':>7s} {'ipopt s':>7s} {'guess s':>7s} "
           f"{'kJ':>6s} {'T s':>6s} {'defect':>8s}", flush=True)
     for name, model in models:
-        model.evaluate(np.array([20.0, 2.0, 6000, 6000, 20, 20, 0, 3000]))  # compile once
+        model.outputs_at(np.array([20.0, 2.0, 6000, 6000, 20, 20, 0, 3000]))  # compile once
         corr = None
         if args.guess == "corridor":
             from trim import corridor

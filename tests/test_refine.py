@@ -225,7 +225,7 @@ def test_a_refined_model_is_ordinary_files_that_load_and_are_checked(tmp_path):
                                atol=1e-6)
     tm = trim.TrimModel.load(folder)
     assert tm.box == {k: tuple(v) for k, v in BOX.items()}
-    np.testing.assert_allclose(list(tm.evaluate(x[0]).values()), base_y[0] + r[0], atol=1e-6)
+    np.testing.assert_allclose(list(tm.outputs_at(x[0]).values()), base_y[0] + r[0], atol=1e-6)
     # every part is covered by a hash
     meta = (folder / "refined.json").read_text()
     (folder / "refined.json").write_text(meta.replace('"rows": 6', '"rows": 5'))

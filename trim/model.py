@@ -61,23 +61,26 @@ class TrimModel:
         fun = self.fun
         # a model that splits into f(x, p) (a refined model: p its discrepancy's arrays) is
         # compiled with p as an argument, so update() can swap p in without a new compile
+        # pfun(x, p): the function the bridge compiles (p: the arrays update() may swap)
         if hasattr(fun, "split"):
-            self._pfun, p = fun.split()
+            self.pfun, p = fun.split()
             self.params = ParamBox(p)
         else:
-            self._pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
-        pfun = self._pfun
+            self.pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
+        pfun = self.pfun
         self._jit = jax.jit(lambda x, p: pfun(x, p))  # a surrogate module is not hashable
 
-    def evaluate(self, x) -> dict[str, float]:
-        """Outputs at one input vector (8,), evaluated by JAX outside any optimiser."""
+    def outputs_at(self, x) -> dict[str, float]:
+        """Outputs at one input vector (8,) in the paper's order, evaluated by JAX outside any
+        optimiser, as {output name: value}. (``LowFidelityModel.evaluate`` is the physics'
+        keyword interface; this is the flat one the optimisers use.)"""
         require_float64(f"TrimModel {self.name}")
         y = np.asarray(self._jit(np.asarray(x, dtype=float), self.params.value))
         return dict(zip(self.outputs, map(float, y)))
 
     def casadi(self, name: str, batch: int | None = None):
         """This model as a CasADi function through the bridge (``batch``: N points stacked)."""
-        return jax_function(self._pfun, 8, batch=batch, name=name, params=self.params)
+        return jax_function(self.pfun, 8, batch=batch, name=name, params=self.params)
 
     def update(self, fun) -> bool:
         """Make this model ``fun``, keeping everything compiled from it (the solvers in

@@ -4,7 +4,7 @@ surrogate against its data's source.
 Each round of :func:`refine`
 
 1. trims the current model at every requested speed that is still open, as a user would
-   (:func:`~trim.problems.solve_trim`: every start, the least power);
+   (:func:`~trim.trim_point.solve_trim`: every start, the least power);
 2. asks the oracle, in one batch, at those trims (where the model finds none: at its closest
    point, so an "infeasible" claim is checked too; where the oracle already failed to answer
    at that very state: at two points on the way there from the speed's last answered state,
@@ -58,7 +58,7 @@ from vtol_aero.oracle import OracleResult
 from vtol_aero.paper import PAPER_INPUTS
 
 from .model import TrimModel
-from .problems import TrimResult, mass_properties, solve_trim, trim_residuals
+from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
 from .verify import PointCheck, Verification, _short
 
 __all__ = ["refine", "RefineResult", "RoundSummary", "SpeedTrack", "load_checkpoint",
@@ -483,7 +483,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
             o = dict(zip(names, rows.y[i]))
             res = _short(trim_residuals(model.aircraft, o, x, 0.0, mp))
             worst = max(abs(v) for v in res.values())
-            pred = current.evaluate(x)
+            pred = current.outputs_at(x)
             mine = _short(trim_residuals(model.aircraft, pred, x, 0.0, mp))
             perr = (pred["power"] - o["power"]) / max(abs(o["power"]), 1e-9)
             miss = max(max(abs(res[k] - mine[k]) for k in res) / tol, abs(perr) / power_tol)
@@ -545,7 +545,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
             o = dict(zip(names, rows.y[i]))
             res = _short(trim_residuals(model.aircraft, o, rows.x[i], 0.0, mp))
             pc = PointCheck(model.name, "trim", t.speed, r.status, "holds", rows.x[i], res,
-                            current.evaluate(rows.x[i])["power"], o["power"], t.message)
+                            current.outputs_at(rows.x[i])["power"], o["power"], t.message)
         elif t.state == "infeasible":
             pc = PointCheck(model.name, "trim", t.speed, "infeasible", "no trim (surrogate)",
                             t.centre, {k: math.nan for k in ("lift", "drag", "pitch")},

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from .model import TrimModel
-from .problems import G, TrimResult, _nlp
+from .trim_point import G, TrimResult, trim_nlp
 
 __all__ = ["Sensitivity", "sensitivity", "SENSITIVITY_PARAMETERS"]
 
@@ -70,18 +70,18 @@ class Sensitivity:
 
 def _functions(nlp):
     """CasADi functions of (u, p, lambda) for the KKT derivatives, built once per NLP."""
-    if nlp._sens is None:
-        d = nlp._nlp
+    if nlp.sensitivity_functions is None:
+        d = nlp.problem
         u, p, f, g = d["x"], d["p"], d["f"], d["g"]
         lam = ca.MX.sym("lam", g.shape[0])
         lag = f + ca.dot(lam, g)
         grad_u = ca.gradient(lag, u)
-        nlp._sens = ca.Function(
+        nlp.sensitivity_functions = ca.Function(
             "trim_kkt_derivatives", [u, p, lam],
             [ca.jacobian(lag, p), ca.jacobian(grad_u, u), ca.jacobian(g, u),
              ca.jacobian(grad_u, p), ca.jacobian(g, p), ca.jacobian(f, u), ca.jacobian(f, p),
              ca.jacobian(nlp.power_kw, u), ca.jacobian(nlp.power_kw, p)])
-    return nlp._sens
+    return nlp.sensitivity_functions
 
 
 def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
@@ -103,7 +103,7 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
     if result.multipliers is None or result.mass_props is None:
         raise ValueError("sensitivity: the result carries no multipliers or mass properties. "
                          "Fix: pass a result of trim.solve_trim.")
-    nlp = _nlp(model, result.asymmetric, "limited-memory", False)
+    nlp = trim_nlp(model, result.asymmetric, "limited-memory", False)
     idx, scale = SENSITIVITY_PARAMETERS[parameter]
     x = np.asarray(result.inputs, dtype=float)
     u = np.array([(x[nlp.map[n][0]] - nlp.lo[j]) / nlp.width[j] for j, n in enumerate(nlp.names)])

@@ -106,8 +106,8 @@ def _task(job: dict) -> list[list[dict]]:
 def _point(job: dict) -> list[dict]:
     import vtol_aero  # noqa: F401  (float64 in fresh workers)
 
-    from .problems import solve_trim
     from .sensitivity import sensitivity
+    from .trim_point import solve_trim
 
     point = job["point"]
     rows = []
@@ -209,7 +209,7 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        from .problems import core_queue, pin_to_core
+        from .workers import core_queue, pin_to_core
 
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx,

@@ -38,7 +38,7 @@ import numpy as np
 from vtol_aero.files import write_text
 
 from .model import TrimModel
-from .problems import solve_trim
+from .trim_point import solve_trim
 
 __all__ = ["TransitionResult", "transition"]
 
@@ -103,7 +103,7 @@ def _node_function(model: TrimModel, n: int):
     if key not in model.cache:
         idx = jnp.array([model.outputs.index(k) for k in _NODE_OUTPUTS])
         spread = jnp.asarray(_SPREAD)
-        pfun = model._pfun
+        pfun = model.pfun
 
         def node(z, p):
             return pfun(spread @ z, p)[idx]
@@ -164,7 +164,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                ipopt_options: dict | None = None, progress: bool = True) -> TransitionResult:
     """Optimal transition from hover to level flight at ``v_final`` [m/s].
 
-    ``corridor`` (a :class:`~trim.problems.CorridorResult` of the same model) gives the initial
+    ``corridor`` (a :class:`~trim.corridor_map.CorridorResult` of the same model) gives the initial
     guess: the least-power trimmed tilt at each speed. Without one, the guess comes from trims
     along a constant-acceleration ramp. ``max_time_s`` caps IPOPT's wall time; a solve that
     reaches it comes back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to
@@ -298,7 +298,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     inp[:, 5] = inp[:, 4]
     inp = np.clip(inp, lo, hi)
     # recompute the dynamics with the model, outside the optimiser
-    outs = np.array([[model.evaluate(inp[k])[name] for name in model.outputs] for k in range(n)])
+    outs = np.array([[model.outputs_at(inp[k])[name] for name in model.outputs] for k in range(n)])
     oi = {k: outs[:, i] for i, k in enumerate(model.outputs)}
     L, D = oi["CL"] * qs, oi["CD"] * qs
     g_ = np.arctan2(Sv[1], Sv[0] + _EPS)

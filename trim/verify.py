@@ -4,7 +4,7 @@ on an oracle (``vtol_aero.oracle``: the reference model, or the user's own solve
 A trim point of the surrogate balances the surrogate's forces. At the same state (the same eight
 inputs) the oracle's forces leave residuals: lift - W cos(gamma) and drag + W sin(gamma) as
 fractions of the weight, and the pitching moment about the cg as a fraction of W c, the same
-equations the trim solved (:func:`trim.problems.trim_residuals`). A trim *holds* when every
+equations the trim solved (:func:`trim.trim_point.trim_residuals`). A trim *holds* when every
 residual is within ``tol`` and the surrogate's shaft power is within ``power_tol`` of the
 oracle's at that state. A point where the surrogate found no trim is reported as such (the
 oracle cannot say whether a trim exists elsewhere; only where the surrogate claims one can it be
@@ -23,7 +23,7 @@ import numpy as np
 from vtol_aero.files import save_figure, write_text
 
 from .model import TrimModel
-from .problems import TrimResult, mass_properties, trim_residuals
+from .trim_point import TrimResult, mass_properties, trim_residuals
 
 __all__ = ["PointCheck", "Verification", "verify_trims", "verify_schedule", "plot_verification"]
 
@@ -200,7 +200,7 @@ def verify_schedule(model: TrimModel, sched, oracle, tol: float = 0.02,
     mass_props = mass_properties(model.aircraft)
     checks = []
     for i in range(len(x)):
-        pred = model.evaluate(x[i])
+        pred = model.outputs_at(x[i])
         if res_o.status[i] != "ok":
             checks.append(PointCheck(model.name, "node", float(x[i, 0]), sched.status,
                                      "oracle failed", x[i], {k: math.nan for k in _RES_KEYS},

@@ -1,4 +1,4 @@
-"""Trim points and the transition corridor, solved by IPOPT through the bridge.
+"""Trim points, solved by IPOPT through the bridge.
 
 Steady flight at speed V on flight-path angle gamma, in wind axes (the model's lift and drag
 already include every rotor's thrust)::
@@ -18,20 +18,17 @@ reused (speed and flight-path angle are parameters, fixed controls enter as boun
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from vtol_aero.files import write_text
-
 from .bridge import casadi_name
 from .model import TrimModel
 
-__all__ = ["TrimResult", "solve_trim", "corridor", "CorridorResult", "controls_dict",
-           "trim_residuals", "mass_properties"]
+__all__ = ["TrimResult", "solve_trim", "controls_dict", "trim_residuals", "mass_properties",
+           "trim_nlp", "TrimNLP", "G"]
 
 G = 9.80665
 # penalty weights of the elastic trim NLP [kW per unit residual, a fraction of the weight]: the
@@ -98,7 +95,7 @@ def controls_dict(model: TrimModel, x) -> dict:
             "deflect_deg": {ctl: x[6]}}
 
 
-class _TrimNLP:
+class TrimNLP:
     """One compiled NLP per (model, symmetric/asymmetric)."""
 
     def __init__(self, model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False):
@@ -157,9 +154,10 @@ class _TrimNLP:
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.hessian_approximation": hessian, "ipopt.max_iter": 200,
                 "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
-        self._nlp, self._opts = nlp, opts
+        self.problem, self._opts = nlp, opts  # CasADi NLP dict (trim.sensitivity reads it)
         self._solvers: dict = {}
-        self._sens = None  # trim.sensitivity's KKT derivative functions, built on first use
+        # trim.sensitivity's KKT derivative functions, built on first use
+        self.sensitivity_functions = None
         self.get_solver(False, None)  # build the cold solver now, with the NLP
 
     def get_solver(self, warm: bool, max_iter: int | None):
@@ -177,7 +175,7 @@ class _TrimNLP:
                 opts["ipopt.max_iter"] = int(max_iter)
             name = casadi_name(f"trim_{self.model.name}_{'warm' if warm else 'cold'}_"
                                f"{max_iter or 'x'}{'_elastic' if self.elastic else ''}")
-            self._solvers[key] = ca.nlpsol(name, "ipopt", self._nlp, opts)
+            self._solvers[key] = ca.nlpsol(name, "ipopt", self.problem, opts)
         return self._solvers[key]
 
     def guesses(self, speed):
@@ -228,7 +226,7 @@ class _TrimNLP:
 
     def residuals(self, x, gamma, mass_props):
         """The trim equations recomputed with the model's JAX function, outside the optimiser."""
-        o = self.model.evaluate(x)
+        o = self.model.outputs_at(x)
         return trim_residuals(self.model.aircraft, o, x, gamma, mass_props, self.asym), o
 
 
@@ -263,14 +261,15 @@ def trim_residuals(aircraft, o: dict, x, gamma: float, mass_props, asymmetric: b
     return res
 
 
-def _nlp(model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False) -> _TrimNLP:
+def trim_nlp(model: TrimModel, asymmetric: bool, hessian: str, elastic: bool = False) -> TrimNLP:
+    """The model's compiled trim NLP of this kind, built on first use and kept in its cache."""
     key = ("trim", asymmetric, hessian, elastic)
     if key not in model.cache:
-        model.cache[key] = _TrimNLP(model, asymmetric, hessian, elastic)
+        model.cache[key] = TrimNLP(model, asymmetric, hessian, elastic)
     return model.cache[key]
 
 
-def _describe(nlp: _TrimNLP, u, res, fixed=()):
+def _describe(nlp: TrimNLP, u, res, fixed=()):
     active = []
     for j, n in enumerate(nlp.names):
         if nlp.hi[j] - nlp.lo[j] < 1e-12 or n in fixed:
@@ -304,7 +303,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     mass_props = mass_properties(model.aircraft, mass, cg)
     gamma_deg = math.degrees(flight_path_angle)
     lo_v, hi_v = model.box["speed"]
-    nlp = _nlp(model, asymmetric, hessian, elastic)
+    nlp = trim_nlp(model, asymmetric, hessian, elastic)
     if not (lo_v - 1e-9 <= speed <= hi_v + 1e-9):
         x = nlp.inputs(np.full(len(nlp.names), 0.5), speed)
         return TrimResult(speed, gamma_deg, "outside_trusted_box",
@@ -398,197 +397,3 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                       iterations=iters, time_s=t_total, active_bounds=active, limit=limit,
                       multipliers=multipliers, alternatives=others, mass_props=mass_props,
                       asymmetric=asymmetric)
-
-
-@dataclass
-class CorridorResult:
-    speeds: np.ndarray
-    tilts: np.ndarray
-    feasible: np.ndarray  # (n_tilt, n_speed) bool
-    power_W: np.ndarray  # NaN where infeasible
-    alpha_deg: np.ndarray
-    rpm_tilt: np.ndarray
-    rpm_hover: np.ndarray
-    elevator_deg: np.ndarray
-    limit: np.ndarray  # (n_tilt, n_speed) str: what closes it ('' where feasible)
-    time_s: float = 0.0
-
-    def speed_range(self):
-        """(tilt, lowest, highest feasible speed) per tilt row (NaN when none)."""
-        out = []
-        for i, t in enumerate(self.tilts):
-            v = self.speeds[self.feasible[i]]
-            out.append((float(t), float(v.min()) if v.size else math.nan,
-                        float(v.max()) if v.size else math.nan))
-        return out
-
-    @staticmethod
-    def from_csv(path) -> CorridorResult:
-        """Read a corridor written by :meth:`to_csv` (or ``vtol-aero corridor``)."""
-        import csv
-
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-        need = {"speed_mps", "tilt_deg", "feasible", "power_W", "alpha_deg", "rpm_tilt",
-                "rpm_hover", "elevator_deg", "limit"}
-        if not rows or need - set(rows[0]):
-            missing = sorted(need - set(rows[0])) if rows else ["every row"]
-            raise ValueError(f"{path}: not a corridor CSV (missing {', '.join(missing)}). Fix: "
-                             "give a file written by 'vtol-aero corridor'.")
-        speeds = np.unique([float(r["speed_mps"]) for r in rows])
-        tilts = np.unique([float(r["tilt_deg"]) for r in rows])
-        if len(rows) != len(speeds) * len(tilts):
-            raise ValueError(f"{path}: {len(rows)} rows do not form a grid of {len(tilts)} tilts "
-                             f"x {len(speeds)} speeds. Fix: give an unedited corridor CSV.")
-        shape = (len(tilts), len(speeds))
-        cols = {k: np.full(shape, np.nan) for k in ("power_W", "alpha_deg", "rpm_tilt",
-                                                    "rpm_hover", "elevator_deg")}
-        feas = np.zeros(shape, bool)
-        limit = np.full(shape, "", dtype=object)
-        for r in rows:
-            i = int(np.searchsorted(tilts, float(r["tilt_deg"])))
-            j = int(np.searchsorted(speeds, float(r["speed_mps"])))
-            feas[i, j] = r["feasible"].strip() == "1"
-            limit[i, j] = r["limit"]
-            for k in cols:
-                cols[k][i, j] = float(r[k])
-        return CorridorResult(speeds, tilts, feas, cols["power_W"], cols["alpha_deg"],
-                              cols["rpm_tilt"], cols["rpm_hover"], cols["elevator_deg"],
-                              limit.astype(str))
-
-    def to_csv(self, path):
-        lines = ["speed_mps,tilt_deg,feasible,power_W,alpha_deg,rpm_tilt,rpm_hover,elevator_deg,"
-                 "limit"]
-        for i, t in enumerate(self.tilts):
-            for j, v in enumerate(self.speeds):
-                lines.append(f"{v:g},{t:g},{int(self.feasible[i, j])},{self.power_W[i, j]:.6g},"
-                             f"{self.alpha_deg[i, j]:.6g},{self.rpm_tilt[i, j]:.6g},"
-                             f"{self.rpm_hover[i, j]:.6g},{self.elevator_deg[i, j]:.6g},"
-                             f"\"{self.limit[i, j]}\"")
-        write_text(path, "\n".join(lines) + "\n")
-
-
-_ROW_KEYS = ("power", "alpha", "rpm_t", "rpm_h", "elev")
-
-
-def _corridor_row(model: TrimModel, speeds, tilt: float, hover_rotors: bool, elastic: bool,
-                  on_cell=None) -> dict:
-    """One tilt row of the corridor, warm-started from speed to speed."""
-    n = len(speeds)
-    row = {"feasible": np.zeros(n, bool), "limit": [""] * n,
-           **{k: np.full(n, np.nan) for k in _ROW_KEYS}}
-    warm = None
-    for j, v in enumerate(speeds):
-        fixed = {"tilt_deg": float(tilt)}
-        if not hover_rotors:
-            fixed["rpm_hover"] = float(max(0.0, model.box["rpm_hover"][0]))
-        # warm start from the neighbour, plus one cold guess if that fails (capped at 60
-        # iterations warm, 100 cold: a feasible trim converges in far fewer)
-        r = solve_trim(model, float(v), fixed=fixed, x0=warm, max_starts=2 if warm else None,
-                       max_iter=60 if warm else 100, elastic=elastic)
-        if r.ok:
-            row["feasible"][j] = True
-            x = r.inputs
-            warm = {"alpha_deg": x[1], "rpm_tilt": x[2], "tilt_deg": x[4],
-                    "elevator_deg": x[6], "rpm_hover": x[7], "_multipliers": r.multipliers}
-            for key, val in zip(_ROW_KEYS, (r.power_W, x[1], x[2], x[7], x[6])):
-                row[key][j] = val
-        else:
-            row["limit"][j] = r.limit or r.status
-        if on_cell:
-            on_cell()
-    return row
-
-
-_WORKER: dict = {}  # per worker process: the rebuilt model and the row settings
-
-
-def core_queue(ctx):
-    """A queue of this process's cores, for :func:`pin_to_core` in the workers of ``ctx``."""
-    cpus = ctx.Queue()
-    for c in sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []:
-        cpus.put(c)
-    return cpus
-
-
-def pin_to_core(cpus) -> None:
-    """Pin this worker process to one core from ``cpus`` (see :func:`core_queue`). JAX's threads
-    contend with IPOPT's on a shared core: one pinned corridor worker runs a row about 1.4x
-    faster than an unpinned one, and two pinned sweep workers finish a sweep 2.6x sooner."""
-    try:
-        os.sched_setaffinity(0, {cpus.get_nowait()})
-    except Exception:  # no affinity on this platform, or more workers than cores
-        pass
-
-
-def _worker_init(origin, speeds, hover_rotors, elastic, cpus):
-    """Start of a corridor worker: pin it to one core, then rebuild the model and compile its
-    trim NLP once."""
-    pin_to_core(cpus)
-    model = TrimModel.rebuild(origin)
-    _WORKER.update(model=model, speeds=speeds, hover_rotors=hover_rotors, elastic=elastic)
-
-
-def _worker_row(tilt: float) -> dict:
-    w = _WORKER
-    return _corridor_row(w["model"], w["speeds"], tilt, w["hover_rotors"], w["elastic"])
-
-
-def _default_workers(n_cells: int) -> int:
-    """Processes worth starting: each costs one model build and compile (seconds), so small grids
-    stay in this process."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(cores or 1, 8)) if n_cells >= 400 else 1
-
-
-def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
-             progress: bool = True, elastic: bool = True, workers: int = 1) -> CorridorResult:
-    """Trimmed level flight on a (tilt, speed) grid: :func:`solve_trim` cell by cell with the
-    model's one compiled trim NLP, warm-started from the neighbouring speed along each tilt row
-    (plus one cold guess where that fails).
-
-    ``hover_rotors=False`` keeps the hover rotors stopped (the wing-borne corridor).
-    ``elastic`` solves each cell's exact-penalty form, so a cell without a trim ends at its
-    least-violation point in a few iterations instead of in IPOPT's restoration phase.
-    ``workers`` processes share the tilt rows (``None``: one per core for grids of 400 cells or
-    more, else this process); each rebuilds the model (a surrogate that was never saved is
-    written to a temporary folder for them) and compiles it once. They are spawned, so a script
-    that asks for them needs the ``if __name__ == "__main__":`` guard.
-    """
-    import tempfile
-
-    from tqdm.auto import tqdm
-
-    speeds = np.asarray(speeds, dtype=float)
-    tilts = np.asarray(tilts, dtype=float)
-    shape = (len(tilts), len(speeds))
-    if workers is None:
-        workers = _default_workers(shape[0] * shape[1])
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    workers = max(1, min(int(workers), len(tilts), cores or 1))  # no more than the cores
-    t0 = time.perf_counter()
-    bar = tqdm(total=shape[0] * shape[1], desc=f"corridor {model.name}", disable=not progress)
-    if workers == 1:
-        rows = [_corridor_row(model, speeds, float(t), hover_rotors, elastic, bar.update)
-                for t in tilts]
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        ctx = mp.get_context("spawn")
-        cpus = core_queue(ctx)
-        with tempfile.TemporaryDirectory(prefix="vtol-aero-corridor-") as scratch:
-            origin = model.portable(scratch)
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                     initargs=(origin, speeds, hover_rotors, elastic,
-                                               cpus)) as ex:
-                rows = []
-                for row in ex.map(_worker_row, [float(t) for t in tilts]):
-                    rows.append(row)
-                    bar.update(len(speeds))
-    bar.close()
-    stack = {k: np.array([r[k] for r in rows]) for k in ("feasible", *_ROW_KEYS)}
-    limit = np.array([r["limit"] for r in rows], dtype=object).astype(str)
-    return CorridorResult(speeds, tilts, stack["feasible"].astype(bool), stack["power"],
-                          stack["alpha"], stack["rpm_t"], stack["rpm_h"], stack["elev"], limit,
-                          time.perf_counter() - t0)
