@@ -172,3 +172,39 @@ def test_cross_validation_scores_each_setting_on_held_out_folds(data):
         const.append(np.mean(((y[test] - mu) / sd) ** 2))
     assert rec["table"][1]["cv_loss"] == pytest.approx(np.mean(const), rel=0.1)
     assert rec["selected"]["weight_decay"] == 0.0 and tc.weight_decay == 0.0
+
+
+def test_compare_tables_each_model_against_its_own_predictions(default_model, tmp_path):
+    """vtol_aero.compare (what 'vtol-aero evaluate-model' prints): the baseline's RMSE is the
+    physics evaluated here through the paper interface, an independent path from the lowfi
+    surrogate that compare() builds; a network's is its own predictions' RMSE, both computed
+    with numpy here. Mismatched outputs and an empty split are clear errors."""
+    from vtol_aero.compare import compare
+    from vtol_aero.data import DataError
+    from vtol_aero.model import InputError
+    from vtol_aero.paper import paper_function
+
+    ds = bundled("paper")
+    ds = ds.select(np.isin(np.arange(len(ds)), np.flatnonzero(ds.split == "validation")[:6]))
+    outputs = ("CL", "Cm", "power")
+    x, y = ds.inputs, ds.columns(outputs)
+    ann = build(SurrogateConfig(kind="ann", outputs=outputs, **SMALL), x, y,
+                model=default_model, key=jax.random.PRNGKey(3))
+    cmp = compare({"ann": ann}, ds, split="validation")
+    assert list(cmp.rmse) == ["lowfi", "ann"] and cmp.rows == 6
+    phys = np.asarray(jax.jit(jax.vmap(paper_function(default_model, outputs)))(x))
+    np.testing.assert_allclose(cmp.rmse["lowfi"], np.sqrt(np.mean((phys - y) ** 2, axis=0)),
+                               rtol=1e-9)
+    own = np.asarray(jax.vmap(ann)(jnp.asarray(x)))
+    np.testing.assert_allclose(cmp.rmse["ann"], np.sqrt(np.mean((own - y) ** 2, axis=0)),
+                               rtol=1e-9)
+    np.testing.assert_allclose(cmp.data_std, y.std(axis=0))
+    assert cmp.csv().splitlines()[0] == "model,CL,Cm,power"
+    paths = cmp.write(tmp_path)
+    assert all(p.is_file() for p in paths) and len(paths) == 4
+    other = build(SurrogateConfig(kind="ann", outputs=("CL",), **SMALL), x, y[:, :1],
+                  model=default_model)
+    with pytest.raises(InputError, match="same outputs"):
+        compare({"ann": ann, "other": other}, ds)
+    with pytest.raises(DataError, match="no usable rows in split 'train'"):
+        compare({"ann": ann}, ds, split="train")

@@ -514,98 +514,33 @@ def cmd_train(args) -> int:
 
 def cmd_evaluate_model(args) -> int:
     import shutil
-    from pathlib import Path
 
-    import jax
-    import jax.numpy as jnp
-
+    from .compare import compare
     from .data import load_dataset
-    from .paper import _indices, paper_operating_point
-    from .plotting import plot_corrections, plot_histories, plot_rmse_bars, plot_scatter
-    from .surrogates import PimlA, PimlB
-    from .training import Ensemble, load_any
 
     check_outputs([args.output], args.force, folders=True)
+    names = [Path(d).name for d in args.models]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"evaluate-model: two models are both named {twice[0]!r} (the table "
+                         "names each model by its folder's name). Fix: give them folders of "
+                         "different names.")
     ds = load_dataset(args.data)
-    part = ds.usable if args.split == "all" else ds.part(args.split)
-    if len(part) == 0:
-        raise DataError(f"{ds.source}: no usable rows in split '{args.split}'. Fix: use --split "
-                        "all, or a dataset with a split column.")
-    models = {Path(d).name: load_any(d, None) for d in args.models}
-    first = next(iter(models.values()))
-    outputs = (first.members[0] if isinstance(first, Ensemble) else first).output_names
-    for name, m in models.items():
-        o = (m.members[0] if isinstance(m, Ensemble) else m).output_names
-        if tuple(o) != tuple(outputs):
-            raise InputError(f"evaluate-model: {name} predicts {list(o)}, the first model "
-                             f"{list(outputs)}. Fix: compare models with the same outputs.")
-    from .surrogates import SurrogateConfig, build
-
-    base = build(SurrogateConfig(kind="lowfi", outputs=outputs), part.inputs,
-                 part.columns(outputs), model=LowFidelityModel(args.aircraft))
-    entries = {"lowfi": base, **models}
-    truth = part.columns(outputs)
-    x = jnp.asarray(part.inputs)
-    preds, table = {}, {}
-    for name, m in entries.items():
-        p = m.predict(x)[0] if isinstance(m, Ensemble) else np.asarray(jax.jit(jax.vmap(m))(x))
-        preds[name] = p
-        table[name] = np.sqrt(np.mean((p - truth) ** 2, axis=0))
-    std = truth.std(axis=0)
+    cmp = compare(dict(zip(names, args.models)), ds, split=args.split,
+                  aircraft=args.aircraft)
     final = Path(args.output)
     out = staging_folder(final)  # written whole, then renamed into place
     try:
-        lines = ["model," + ",".join(outputs)] + [
-            f"{n}," + ",".join(f"{v:.6g}" for v in t) for n, t in table.items()]
-        lines.append("data_std," + ",".join(f"{v:.6g}" for v in std))
-        (out / "rmse.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
-        plot_rmse_bars(list(table), outputs, list(table.values()), out / "rmse.png", std=std)
-        plot_scatter(list(preds), outputs, list(preds.values()), truth, out / "scatter.png")
-        hist = {}
-        for name, d in zip(models, args.models):
-            meta = Path(d) / "model.json"
-            if meta.is_file():
-                hist[name] = json.loads(meta.read_text()).get("history")
-        plot_histories(hist, out / "convergence.png")
-        speed = part.inputs[:, 0]
-        for name, m in models.items():
-            if isinstance(m, PimlA):
-                phys = np.asarray(jax.jit(jax.vmap(m.physics_outputs))(x))
-                corr = (preds[name] - phys) / std
-                plot_corrections(speed, outputs, corr, out / f"{name}_output_corrections.png",
-                                 f"{name}: output correction (after - before) / std", "correction")
-            if isinstance(m, PimlB):
-                mm = m.model
-                rs0 = jax.jit(jax.vmap(lambda xi, mm=mm: mm.propeller(
-                    paper_operating_point(mm, xi))[0]))(x)
-                rs1 = jax.jit(jax.vmap(m.corrected))(x, rs0)
-
-                i_s, i_p, hover, _ = _indices(mm)
-                cols = [i_s, i_p, hover[0]]
-                dv = np.concatenate([np.asarray(rs1.va - rs0.va)[:, cols],
-                                     np.asarray(rs1.vt - rs0.vt)[:, cols]], axis=1)
-                plot_corrections(speed, ["va star", "va port", "va hover", "vt star", "vt port",
-                                         "vt hover"], dv, out / f"{name}_induced_corrections.png",
-                                 f"{name}: induced-velocity correction", "m/s")
+        cmp.write(out)
         replace_folder(out, final)
     except BaseException:  # nothing half-written is left beside the target
         shutil.rmtree(out, ignore_errors=True)
         raise
-    out = final
     if args.json:
-        print(json.dumps({"rows": len(part), "split": args.split, "outputs": list(outputs),
-                          "rmse": {n: dict(zip(outputs, map(float, t)))
-                                   for n, t in table.items()},
-                          "data_std": dict(zip(outputs, map(float, std))),
-                          "folder": str(out)}, indent=2))
+        print(json.dumps({**cmp.to_dict(), "folder": str(final)}, indent=2))
     else:
-        w = max(len(n) for n in table) + 2
-        print(f"RMSE on {len(part)} {args.split} rows of {ds.source}")
-        print(f"{'model':{w}s}" + "".join(f"{o:>11s}" for o in outputs))
-        for n, t in table.items():
-            print(f"{n:{w}s}" + "".join(f"{v:11.4g}" for v in t))
-        print(f"{'data std':{w}s}" + "".join(f"{v:11.4g}" for v in std))
-        _say(args, f"wrote {out}/rmse.csv and figures")
+        print(cmp.table())
+        _say(args, f"wrote {final}/rmse.csv and figures")
     return 0
 
 

@@ -12,12 +12,14 @@ paper's data)::
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 
 from .model import COEFFICIENTS, RPM_TO_RAD_S, InputError, LowFidelityModel, OperatingPoint
 
 __all__ = ["PAPER_INPUTS", "PAPER_OUTPUTS", "OUTPUTS", "PAPER_BOUNDS", "paper_operating_point",
-           "paper_function"]
+           "paper_function", "paper_indices", "PaperIndices"]
 
 PAPER_INPUTS = ("speed", "alpha_deg", "rpm_star", "rpm_port", "tilt_star_deg", "tilt_port_deg",
                 "elevator_deg", "rpm_hover")
@@ -31,7 +33,19 @@ PAPER_BOUNDS = {"speed": (0.0, 45.0), "alpha_deg": (-15.0, 15.0), "rpm_star": (4
 DEFAULT_HOVER_RPM = 5000.0
 
 
-def _indices(model: LowFidelityModel):
+class PaperIndices(NamedTuple):
+    """Where the paper's inputs land in a model's rotor and control arrays."""
+
+    star: int  # the starboard tilt rotor
+    port: int  # the port tilt rotor
+    hover: list[int]  # the rotors of group 'hover'
+    elevator: int  # the control 'elevator'
+
+
+def paper_indices(model: LowFidelityModel) -> PaperIndices:
+    """The rotor and control indices of the paper's inputs on ``model``'s aircraft; a clear error
+    when the aircraft lacks the rotors 'star' and 'port', the group 'hover' or the control
+    'elevator'."""
     ac = model.aircraft
     names = ac.rotor_names
     missing = [n for n in ("star", "port") if n not in names]
@@ -42,7 +56,8 @@ def _indices(model: LowFidelityModel):
             "Expected rotors 'star' and 'port', a rotor group 'hover' and a control 'elevator' "
             "(as on the default aircraft). Fix: use the general operating_point() interface.")
     hover = [names.index(n) for n in ac.groups["hover"]]
-    return names.index("star"), names.index("port"), hover, ac.control_names.index("elevator")
+    return PaperIndices(names.index("star"), names.index("port"), hover,
+                        ac.control_names.index("elevator"))
 
 
 def paper_operating_point(model: LowFidelityModel, x) -> OperatingPoint:
@@ -51,7 +66,7 @@ def paper_operating_point(model: LowFidelityModel, x) -> OperatingPoint:
     if x.shape[-1] not in (7, 8):
         raise InputError(f"paper interface: got an input vector of length {x.shape[-1]}, expected "
                          f"7 or 8 ({', '.join(PAPER_INPUTS)}). Fix: pass them in that order.")
-    i_s, i_p, hover, i_e = _indices(model)
+    i_s, i_p, hover, i_e = paper_indices(model)
     rpm_hover = x[7] if x.shape[-1] == 8 else DEFAULT_HOVER_RPM
     n_r = model.n_rotors
     omega = jnp.zeros(n_r).at[i_s].set(x[2]).at[i_p].set(x[3])
@@ -74,7 +89,7 @@ def paper_function(model: LowFidelityModel, outputs=OUTPUTS, basis: str = "ref")
         raise InputError(f"paper interface: unknown output {bad[0]!r}; expected some of "
                          f"{list(OUTPUTS)}.")
     idx = [COEFFICIENTS.index(o) if o != "power" else -1 for o in outputs]
-    _indices(model)
+    paper_indices(model)
 
     def f(x):
         loads = model(paper_operating_point(model, x))

@@ -139,16 +139,22 @@ def plot_scatter(names, outputs, preds, truth, path):
 def plot_histories(histories: dict, path):
     """Training and early-stopping loss against step for each model."""
     fig, ax = plt.subplots(figsize=(6, 3.6))
+    drawn = False
     for name, h in histories.items():
         if not h or not h.get("step"):
             continue
         line, = ax.semilogy(h["step"], h["train_loss"], label=f"{name} train")
         ax.semilogy(h["step"], h["stop_loss"], "--", color=line.get_color(),
                     label=f"{name} early-stop set")
+        drawn = True
     ax.set_xlabel("step")
     ax.set_ylabel("MSE (normalised outputs)")
     ax.set_title("convergence")
-    ax.legend(fontsize=7)
+    if drawn:
+        ax.legend(fontsize=7)
+    else:  # models passed as objects, or saved without a history
+        ax.text(0.5, 0.5, "no training history saved with these models", ha="center",
+                va="center", transform=ax.transAxes)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)

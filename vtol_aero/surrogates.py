@@ -33,7 +33,7 @@ import numpy as np
 
 from .bemt import blade_element_loads
 from .model import COEFFICIENTS, LowFidelityModel, OperatingPoint, RotorState
-from .paper import OUTPUTS, PAPER_INPUTS, _indices, paper_operating_point
+from .paper import OUTPUTS, PAPER_INPUTS, paper_indices, paper_operating_point
 
 __all__ = ["SurrogateConfig", "Surrogate", "LowFiSurrogate", "ANN", "PimlA", "PimlB", "build",
            "KINDS", "Normaliser"]
@@ -206,7 +206,7 @@ class _Physics(Surrogate):
         return g * y + (1.0 - g) * self.lowfi_outputs(x)
 
     def _groups(self):
-        i_s, i_p, hover, i_e = _indices(self.model)
+        i_s, i_p, hover, i_e = paper_indices(self.model)
         n_r = self.model.n_rotors
         sel = np.zeros((3, n_r))
         sel[0, i_s] = 1.0
@@ -307,7 +307,7 @@ class PimlB(_Physics):
 
 def _propeller_stats(model: LowFidelityModel, x):
     """Mean and spread of the solver's (va, vt) per rotor group over inputs x (m, 8)."""
-    i_s, i_p, hover, _ = _indices(model)
+    i_s, i_p, hover, _ = paper_indices(model)
 
     @jax.jit
     def rs(xi):
