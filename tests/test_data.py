@@ -1,5 +1,7 @@
 """Dataset CSV format, validation and generation (issue 3, section 2)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -97,3 +99,20 @@ def test_generate_is_a_latin_hypercube_and_reproducible():
         assert sorted(strata[:, j]) == list(range(6))
     assert set(a.status) <= {"ok", "not_converged", "outlier"}
     assert np.all(np.isfinite(a.outputs[a.status == "ok"]))
+
+
+def test_trusted_box_narrows_only_where_the_training_rows_stop_short():
+    """Dataset.trusted_box: a declared bound stays where the rows come within 5 % of the range of
+    it, and moves to the rows' extreme where they stop further short (rows built by hand)."""
+    ds = bundled("paper")
+    tr = ds.training_rows()
+    x = tr.inputs.copy()
+    lo, hi = ds.bounds["speed"]
+    x[:, 0] = np.linspace(lo + 0.2 * (hi - lo), hi - 0.01 * (hi - lo), len(x))  # short at lo
+    box = ds.trusted_box(dataclasses.replace(tr, inputs=x))
+    assert box["speed"] == [pytest.approx(lo + 0.2 * (hi - lo)), hi]
+    assert box["alpha_deg"] == list(ds.bounds["alpha_deg"])
+    # rows labelled validation are never trained on; an all-validation set is refused
+    val = ds.select(ds.split == "validation")
+    with pytest.raises(DataError, match="labelled 'validation'"):
+        val.training_rows()

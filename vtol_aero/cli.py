@@ -9,7 +9,6 @@ they never print a traceback.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
@@ -431,27 +430,10 @@ def cmd_data_check(args) -> int:
     return 0
 
 
-def _train_rows(ds):
-    """The rows to train on: the train split; with no split marked, every usable row that is not
-    labelled validation. Rows labelled validation are never trained on."""
-    tr = ds.part("train")
-    if len(tr):
-        return tr
-    usable = ds.usable
-    unlabelled = usable.select(usable.split == "-")
-    if len(unlabelled) == 0 and len(usable):
-        raise DataError(f"{ds.source}: every usable row is labelled 'validation'; none is left "
-                        "to train on. Fix: label training rows 'train' in the split column (or "
-                        "'-' for unlabelled rows).")
-    return unlabelled
-
-
 def cmd_train(args) -> int:
     from .data import load_dataset
-    from .files import check_outputs
-    from .paper import PAPER_INPUTS
     from .surrogates import SurrogateConfig
-    from .training import TrainConfig, save_model, train
+    from .training import TrainConfig, train_on_dataset
 
     if args.ensemble < 1:
         raise InputError(f"--ensemble {args.ensemble}: expected at least 1 member.")
@@ -460,54 +442,16 @@ def cmd_train(args) -> int:
     check_outputs([args.out], force=args.force, folders=True)  # before minutes of training
     ds = load_dataset(args.data)
     outputs = tuple(args.outputs.split(",")) if args.outputs else ds.output_names
-    tr = _train_rows(ds)
-    if len(tr) < 4:
-        raise DataError(f"{ds.source}: only {len(tr)} usable training rows; expected at least 4.")
-    y = tr.columns(outputs)
-    model = LowFidelityModel(args.aircraft)
+    ds.columns(outputs)  # an unknown output fails here, before any compile
     cfg = SurrogateConfig(kind=args.model, outputs=outputs, width=args.width, depth=args.depth,
                           activation=args.activation)
-    # trusted box: the dataset's declared sampling bounds, narrowed to the rows' range where the
-    # rows do not reach them
-    box = {}
-    for i, k in enumerate(PAPER_INPUTS):
-        lo, hi = float(tr.inputs[:, i].min()), float(tr.inputs[:, i].max())
-        dlo, dhi = ds.bounds.get(k, (lo, hi))
-        span = max(dhi - dlo, 1e-12)
-        box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
-    cv = None
-    if args.cv:
-        from .training import select_regularisation
-
-        cfg, tc_cv, cv = select_regularisation(
-            cfg, tr.inputs, y, k=args.cv, model=model, progress=not args.quiet,
-            tc=TrainConfig(steps=args.steps, seed=args.seed, learning_rate=args.learning_rate,
-                           time_budget_s=args.time_budget))
-        sel = ", ".join(f"{k} {v:g}" for k, v in cv["selected"].items() if k != "cv_loss")
-        _say(args, f"{args.cv}-fold CV selected {sel} (held-out loss "
-                   f"{cv['selected']['cv_loss']:.4g})")
-    members, hists, extras = [], [], []
-    for k in range(args.ensemble):
-        seed = args.seed + k
-        tc = TrainConfig(steps=args.steps, seed=seed, learning_rate=args.learning_rate,
-                         time_budget_s=args.time_budget)
-        if cv:
-            tc = dataclasses.replace(tc_cv, seed=seed)
-        sur, hist = train(cfg, tr.inputs, y, model=model, tc=tc, progress=not args.quiet)
-        if cv:
-            hist.cv = cv
-        members.append(sur)
-        hists.append(hist)
-        extras.append({"data": {"source": ds.source, "rows": len(tr), "header": ds.header},
-                       "trusted_box": box, "seed": seed,
-                       "command": "vtol-aero " + " ".join(sys.argv[1:])})
-        _say(args, f"trained {args.model}, seed {seed}, {hist.stopped}, {hist.time_s:.0f} s")
-    if args.ensemble == 1:
-        save_model(members[0], args.out, hists[0], extras[0], aircraft=model.aircraft,
-                   overwrite=args.force)
-    else:
-        save_model(members, args.out, hists, extras, aircraft=model.aircraft,
-                   overwrite=args.force)
+    tc = TrainConfig(steps=args.steps, seed=args.seed, learning_rate=args.learning_rate,
+                     time_budget_s=args.time_budget)
+    trained = train_on_dataset(cfg, ds, tc, ensemble=args.ensemble, cv=args.cv,
+                               aircraft=args.aircraft, progress=not args.quiet,
+                               say=lambda m: _say(args, m),
+                               command="vtol-aero " + " ".join(sys.argv[1:]))
+    trained.save(args.out, overwrite=args.force)
     _say(args, f"wrote {args.out}")
     return 0
 

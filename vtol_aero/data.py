@@ -88,6 +88,33 @@ class Dataset:
             raise DataError(f"dataset split {name!r}: expected 'train' or 'validation'.")
         return self.select((self.status == "ok") & (self.split == name))
 
+    def training_rows(self) -> Dataset:
+        """The rows to train on: the train split; with no split marked, every usable row that is
+        not labelled validation. Rows labelled validation are never trained on."""
+        tr = self.part("train")
+        if len(tr):
+            return tr
+        usable = self.usable
+        unlabelled = usable.select(usable.split == "-")
+        if len(unlabelled) == 0 and len(usable):
+            raise DataError(f"{self.source}: every usable row is labelled 'validation'; none is "
+                            "left to train on. Fix: label training rows 'train' in the split "
+                            "column (or '-' for unlabelled rows).")
+        return unlabelled
+
+    def trusted_box(self, rows: Dataset | None = None) -> dict[str, list[float]]:
+        """The box a model trained on ``rows`` (default :meth:`training_rows`) may be trusted
+        in: the declared sampling bounds, narrowed to the rows' range on each input where the
+        rows stop more than 5 % of the range short of them."""
+        rows = self.training_rows() if rows is None else rows
+        box = {}
+        for i, k in enumerate(self.input_names):
+            lo, hi = float(rows.inputs[:, i].min()), float(rows.inputs[:, i].max())
+            dlo, dhi = self.bounds.get(k, (lo, hi))
+            span = max(dhi - dlo, 1e-12)
+            box[k] = [dlo if lo - dlo < 0.05 * span else lo, dhi if dhi - hi < 0.05 * span else hi]
+        return box
+
     def columns(self, names) -> np.ndarray:
         idx = []
         for n in names:

@@ -30,7 +30,7 @@ import numpy as np
 import optax
 
 from .aircraft import load_aircraft
-from .data import Dataset, ModelFileError
+from .data import DataError, Dataset, ModelFileError
 from .files import check_outputs, staged
 from .model import LowFidelityModel, require_float64
 from .paper import PAPER_INPUTS, paper_operating_point
@@ -469,6 +469,80 @@ def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None
             f"{s},{a:.6g},{b:.6g}" for s, a, b in zip(history.step, history.train_loss,
                                                      history.stop_loss)]
         (folder / "history.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+
+
+@dataclass
+class Trained:
+    """What :func:`train_on_dataset` returns: the members (one per seed), their histories and
+    what each records in its model.json (the data's source, rows and header, the trusted box,
+    the seed, the command)."""
+
+    members: list
+    histories: list
+    extras: list
+    aircraft: object
+
+    @property
+    def surrogate(self):
+        """The model to predict with: the only member, or an :class:`Ensemble` of them."""
+        return self.members[0] if len(self.members) == 1 else Ensemble(self.members)
+
+    def save(self, folder, overwrite: bool = False) -> Path:
+        """:func:`save_model` of the member (one) or the ensemble (several)."""
+        if len(self.members) == 1:
+            return save_model(self.members[0], folder, self.histories[0], self.extras[0],
+                              aircraft=self.aircraft, overwrite=overwrite)
+        return save_model(self.members, folder, self.histories, self.extras,
+                          aircraft=self.aircraft, overwrite=overwrite)
+
+
+def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
+                     tc: TrainConfig | None = None, ensemble: int = 1, cv: int = 0,
+                     aircraft="default", progress: bool = True, say=None,
+                     command: str | None = None) -> Trained:
+    """Train ``config`` (a :class:`SurrogateConfig`, or a kind: then it predicts every output
+    of the dataset) on the dataset's training rows (:meth:`Dataset.training_rows`), as
+    ``vtol-aero train`` does: ``ensemble`` members from seeds ``tc.seed``, ``tc.seed + 1``, ...;
+    with ``cv`` >= 2 the regularisation is chosen first by ``cv``-fold cross-validation on those
+    rows (:func:`select_regularisation`). ``say(msg)`` hears one line per member. The result
+    carries what a trim of the saved model needs (the trusted box) and saves with
+    :meth:`Trained.save`."""
+    if ensemble < 1:
+        raise ValueError(f"ensemble = {ensemble}: expected at least 1 member.")
+    cfg = (SurrogateConfig(kind=config, outputs=tuple(dataset.output_names))
+           if isinstance(config, str) else config)
+    tc = tc or TrainConfig()
+    tr = dataset.training_rows()
+    if len(tr) < 4:
+        raise DataError(f"{dataset.source}: only {len(tr)} usable training rows; expected at "
+                        "least 4.")
+    y = tr.columns(cfg.outputs)
+    model = LowFidelityModel(aircraft)
+    box = dataset.trusted_box(tr)
+    record = None
+    if cv:
+        cfg, tc, record = select_regularisation(cfg, tr.inputs, y, k=cv, model=model,
+                                                progress=progress, tc=tc)
+        if say:
+            sel = ", ".join(f"{k} {v:g}" for k, v in record["selected"].items() if k != "cv_loss")
+            say(f"{cv}-fold CV selected {sel} (held-out loss "
+                f"{record['selected']['cv_loss']:.4g})")
+    members, hists, extras = [], [], []
+    for k in range(ensemble):
+        seed = tc.seed + k
+        sur, hist = train(cfg, tr.inputs, y, model=model, tc=dataclasses.replace(tc, seed=seed),
+                          progress=progress)
+        if record:
+            hist.cv = record
+        members.append(sur)
+        hists.append(hist)
+        extras.append({"data": {"source": dataset.source, "rows": len(tr),
+                                "header": dataset.header},
+                       "trusted_box": box, "seed": seed,
+                       **({"command": command} if command else {})})
+        if say:
+            say(f"trained {cfg.kind}, seed {seed}, {hist.stopped}, {hist.time_s:.0f} s")
+    return Trained(members, hists, extras, model.aircraft)
 
 
 def save_model(sur, folder: str | Path, history=None, extra: dict | None = None, aircraft=None,
