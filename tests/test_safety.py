@@ -67,8 +67,8 @@ def test_demo_never_deletes_a_folder_it_did_not_write(tmp_path, capsys):
     assert (x / "run.json").read_text() == "{}"
 
 
-def test_an_interrupted_demo_leaves_the_previous_one_whole(tmp_path, monkeypatch, capsys):
-    from vtol_aero import cli, demo
+def test_an_interrupted_demo_leaves_the_previous_one_whole(tmp_path):
+    from vtol_aero import demo
 
     out = tmp_path / "demo"
     calls = []
@@ -84,8 +84,7 @@ def test_an_interrupted_demo_leaves_the_previous_one_whole(tmp_path, monkeypatch
                 fh.write("run 1" if len(calls) < 20 else "run 2")
         return 0
 
-    monkeypatch.setattr(cli, "main", fake_step)
-    assert demo.run_demo(out, quick=True) == 0
+    assert demo.run_demo(out, quick=True, run=fake_step) == 0
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert demo.is_previous_demo(out) and len(before) > 5
 
@@ -95,17 +94,15 @@ def test_an_interrupted_demo_leaves_the_previous_one_whole(tmp_path, monkeypatch
             raise KeyboardInterrupt
         return 0
 
-    monkeypatch.setattr(cli, "main", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        demo.run_demo(out, quick=True)
+        demo.run_demo(out, quick=True, run=interrupted)
     after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before  # the previous demo, byte for byte
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]  # no staging folder left
     # and a user's edit makes it someone else's folder: refused, untouched
     (out / "notes.txt").write_text("mine")
-    monkeypatch.setattr(cli, "main", fake_step)
     with pytest.raises(InputError, match="not an unchanged previous demo"):
-        demo.run_demo(out, quick=True)
+        demo.run_demo(out, quick=True, run=fake_step)
 
 
 def test_saving_a_model_refuses_to_overwrite_and_is_atomic(tmp_path, tiny_ann, monkeypatch):

@@ -59,7 +59,7 @@ from vtol_aero.paper import PAPER_INPUTS
 
 from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
-from .verify import PointCheck, Verification, _short
+from .verify import PointCheck, Verification, force_residuals
 
 __all__ = ["refine", "RefineResult", "RoundSummary", "SpeedTrack", "load_checkpoint",
            "write_result", "plot_refine", "CHECKPOINT"]
@@ -481,10 +481,10 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                     t.state = "oracle failed"
                 continue
             o = dict(zip(names, rows.y[i]))
-            res = _short(trim_residuals(model.aircraft, o, x, 0.0, mp))
+            res = force_residuals(trim_residuals(model.aircraft, o, x, 0.0, mp))
             worst = max(abs(v) for v in res.values())
             pred = current.outputs_at(x)
-            mine = _short(trim_residuals(model.aircraft, pred, x, 0.0, mp))
+            mine = force_residuals(trim_residuals(model.aircraft, pred, x, 0.0, mp))
             perr = (pred["power"] - o["power"]) / max(abs(o["power"]), 1e-9)
             miss = max(max(abs(res[k] - mine[k]) for k in res) / tol, abs(perr) / power_tol)
             t.history.append((rnd, worst, perr, kind))
@@ -543,7 +543,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         if t.state in ("holds",) and t.verified is not None:
             i = t.verified
             o = dict(zip(names, rows.y[i]))
-            res = _short(trim_residuals(model.aircraft, o, rows.x[i], 0.0, mp))
+            res = force_residuals(trim_residuals(model.aircraft, o, rows.x[i], 0.0, mp))
             pc = PointCheck(model.name, "trim", t.speed, r.status, "holds", rows.x[i], res,
                             current.outputs_at(rows.x[i])["power"], o["power"], t.message)
         elif t.state == "infeasible":

@@ -25,7 +25,8 @@ from vtol_aero.files import save_figure, write_text
 from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, trim_residuals
 
-__all__ = ["PointCheck", "Verification", "verify_trims", "verify_schedule", "plot_verification"]
+__all__ = ["PointCheck", "Verification", "verify_trims", "verify_models", "verify_schedule",
+           "plot_verification", "force_residuals"]
 
 _RES_KEYS = ("lift", "drag", "pitch")
 
@@ -147,7 +148,9 @@ def _verdict(res: dict, p_pred, p_true, tol, power_tol) -> str:
     return "holds" if worst <= tol and perr <= power_tol else "fails"
 
 
-def _short(res: dict) -> dict:
+def force_residuals(res: dict) -> dict:
+    """The three level-flight residuals of :func:`trim.trim_point.trim_residuals` under short
+    names: lift, drag, pitch."""
     return {"lift": res["lift - W cos(gamma)"], "drag": res["drag + W sin(gamma)"],
             "pitch": res["pitching moment"]}
 
@@ -181,13 +184,29 @@ def verify_trims(model: TrimModel, results: list[TrimResult], oracle, tol: float
                                      math.nan, f"oracle: {res_o.status[i]}", spread_i))
             continue
         o = res_o.row(i)
-        res = _short(trim_residuals(model.aircraft, o, r.inputs,
+        res = force_residuals(trim_residuals(model.aircraft, o, r.inputs,
                                     math.radians(r.flight_path_angle_deg), mass_props))
         checks.append(PointCheck(model.name, "trim", r.speed, r.status,
                                  _verdict(res, r.power_W, o["power"], tol, power_tol), r.inputs,
                                  res, r.power_W, o["power"], "", spread_i))
     return Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol,
                         res_o.message if res_o else "", res_o.time_s if res_o else 0.0)
+
+
+def verify_models(models: list[TrimModel], speeds, oracle, tol: float = 0.02,
+                  power_tol: float = 0.05) -> Verification:
+    """Least-power level trims of each model at each speed, all verified on ``oracle`` (what
+    ``vtol-aero verify`` does): one :class:`Verification` of every point, models in order."""
+    from .trim_point import solve_trim
+
+    points, messages, t_oracle = [], [], 0.0
+    for model in models:
+        results = [solve_trim(model, float(v)) for v in speeds]
+        ver = verify_trims(model, results, oracle, tol, power_tol, spread=model.spread)
+        points += ver.points
+        messages.append(f"{model.name}: {ver.oracle_message}")
+        t_oracle += ver.oracle_time_s
+    return Verification(points, oracle.name, tol, power_tol, "; ".join(messages), t_oracle)
 
 
 def verify_schedule(model: TrimModel, sched, oracle, tol: float = 0.02,
@@ -207,8 +226,8 @@ def verify_schedule(model: TrimModel, sched, oracle, tol: float = 0.02,
                                      pred["power"], math.nan, f"oracle: {res_o.status[i]}"))
             continue
         o = res_o.row(i)
-        a = _short(trim_residuals(model.aircraft, o, x[i], 0.0, mass_props))
-        b = _short(trim_residuals(model.aircraft, pred, x[i], 0.0, mass_props))
+        a = force_residuals(trim_residuals(model.aircraft, o, x[i], 0.0, mass_props))
+        b = force_residuals(trim_residuals(model.aircraft, pred, x[i], 0.0, mass_props))
         res = {k: a[k] - b[k] for k in _RES_KEYS}
         checks.append(PointCheck(model.name, "node", float(x[i, 0]), sched.status,
                                  _verdict(res, pred["power"], o["power"], tol, power_tol), x[i],

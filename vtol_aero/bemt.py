@@ -100,13 +100,15 @@ def stack_rotor_params(rotors, n_stations: int = 16) -> RotorParams | None:
     return jax.tree.map(lambda *x: jnp.stack(x), *params)
 
 
-def _softplus(x, w):
+def softplus(x, w):
+    """Smooth max(x, 0) with a corner of width w (w log(1 + e^(x/w))), for limits that keep
+    gradients."""
     return w * jnp.logaddexp(0.0, x / w)
 
 
 def _smooth_clip(x, lo, hi, w=0.02):
     """Clip ``x`` to [lo, hi] with rounded corners of width ``w`` (C-infinity)."""
-    return lo + _softplus(x - lo, w) - _softplus(x - hi, w)
+    return lo + softplus(x - lo, w) - softplus(x - hi, w)
 
 
 def section_polar(p: RotorParams, alpha, reynolds, mach):
@@ -211,7 +213,7 @@ def _solve_psi_jvp(primals, tangents):
     return psi, -r_theta / r_psi
 
 
-def _omega_floor(omega):
+def omega_floor(omega):
     """Smooth, monotone map with omega_eff(0) = floor and omega_eff = omega for omega >> floor."""
     x = omega / _OMEGA_FLOOR
     return omega + _OMEGA_FLOOR * jnp.exp(-(x**2))
@@ -237,7 +239,7 @@ def solve_rotor(p: RotorParams, omega, v_axial, air: Air | tuple, ua=0.0, ut=0.0
     # A stopped or very slow rotor is solved at a floor speed and its loads scaled by
     # (omega/omega_eff)^2 (velocities by omega/omega_eff): exact in the limit of thrust ~ omega^2,
     # zero at omega = 0, and smooth with finite gradients there.
-    omega_eff = _omega_floor(omega)
+    omega_eff = omega_floor(omega)
     scale = omega / omega_eff
     Ua = v_axial + ua + jnp.zeros_like(p.r)
     Ut = omega_eff * p.r - ut
@@ -278,7 +280,7 @@ def blade_element_loads(p: RotorParams, omega, v_axial, va, vt, air: Air | tuple
     """
     air = (air.density, air.viscosity, air.speed_of_sound) if isinstance(air, Air) else air
     rho, mu, a_sound = air
-    omega_eff = _omega_floor(omega)
+    omega_eff = omega_floor(omega)
     scale = omega / omega_eff
     w = p.r * p.dr / jnp.sum(p.r * p.dr)
     shape = (1.0 / p.r) / jnp.sum(w / p.r)  # free-vortex swirl with area-weighted mean 1

@@ -21,7 +21,8 @@ import numpy as np
 from .aircraft import AircraftFileError, AvlImportNote, GeometryWarning, load_aircraft
 from .data import DataError, ModelFileError
 from .files import OutputError, check_outputs, replace_folder, staging_folder, write_text
-from .model import COEFFICIENTS, InputError, LowFidelityModel, PrecisionError, validity_notes
+from .model import COEFFICIENTS, InputError, LowFidelityModel, PrecisionError
+from .report import point_report
 from .variants import trim_parameter
 
 MAX_CORRIDOR_CELLS = 50_000
@@ -210,73 +211,6 @@ def _num(x):
     return None if not math.isfinite(x) else x
 
 
-def loads_to_dict(model: LowFidelityModel, op, loads) -> dict:
-    """The JSON document of ``vtol-aero evaluate --json``."""
-    ac = model.aircraft
-    rs = loads.rotors
-    resid = np.asarray(model.bemt_residual(op))
-    return {
-        "aircraft": ac.name,
-        "inputs": {
-            "speed": _num(op.speed), "alpha_deg": _num(np.degrees(op.alpha)),
-            "beta_deg": _num(np.degrees(op.beta)),
-            "rpm": {n: _num(w * 60 / (2 * np.pi)) for n, w in zip(ac.rotor_names, op.omega)},
-            "tilt_deg": {r.name: _num(np.degrees(op.tilt[i])) for i, r in enumerate(ac.rotors)
-                         if r.tilts},
-            "deflect_deg": {c: _num(np.degrees(d)) for c, d in zip(ac.control_names,
-                                                                   op.deflection)},
-        },
-        "forces_wind_N": dict(zip(("lift", "drag", "side"), map(_num, loads.force_wind))),
-        "moments_body_N_m": dict(zip(("roll", "pitch", "yaw"), map(_num, loads.moment_body))),
-        "coefficients": dict(zip(COEFFICIENTS, map(_num, loads.coefficients))),
-        "coefficients_ref": dict(zip(COEFFICIENTS, map(_num, loads.coefficients_ref))),
-        "q_ref_Pa": model.q_ref,
-        "power_W": _num(loads.power),
-        "cl_max_ratio": _num(loads.cl_max_ratio),
-        "stalled_strips": int(np.sum(np.abs(np.asarray(loads.strip_cl))
-                                     > np.asarray(model.vlm.strip_cl_max)))
-        if model.vlm is not None else 0,
-        "validity_notes": validity_notes(model, op, loads),
-        "strips": strip_loads(model, op, loads),
-        "rotors": {
-            n: {"thrust_N": _num(rs.thrust[i]), "torque_N_m": _num(rs.torque[i]),
-                "power_W": _num(loads.rotor_power[i]), "induced_axial_mps": _num(rs.va[i]),
-                "induced_tangential_mps": _num(rs.vt[i]), "bemt_residual": _num(resid[i])}
-            for i, n in enumerate(ac.rotor_names)
-        },
-    }
-
-
-def strip_loads(model, op, loads) -> list[dict]:
-    """The span loading, strip by strip: where it is, its chord, its section normal-force
-    coefficient on the local and on the freestream dynamic pressure, c * cl (what ``view``
-    plots), the local onset speed over the freestream's (slipstreams included) and whether the
-    strip is past its cl_max. Freestream-based values are null in hover (V = 0)."""
-    g = model.geometry
-    if g is None:
-        return []
-    cl = np.asarray(loads.strip_cl)
-    v_local = np.asarray(loads.strip_speed)
-    v = float(op.speed)
-    out = []
-    for k in range(g.n_strips):
-        ratio = v_local[k] / v if v > 0 else None
-        out.append({
-            "surface": g.surface_names[g.strip_surface[k]],
-            "center_m": [_num(x) for x in g.strip_center[k]],
-            "chord_m": _num(g.strip_chord[k]),
-            "width_m": _num(g.strip_width[k]),
-            "cl_local": _num(cl[k]),
-            "cl_freestream": _num(cl[k] * ratio**2) if ratio is not None else None,
-            "c_cl_m": _num(g.strip_chord[k] * cl[k]),
-            "speed_ratio": _num(ratio) if ratio is not None else None,
-            "local_speed_mps": _num(v_local[k]),
-            "cl_over_cl_max": _num(abs(cl[k]) / g.strip_cl_max[k]),
-            "past_cl_max": bool(abs(cl[k]) > g.strip_cl_max[k]),
-        })
-    return out
-
-
 def _print_table(d: dict) -> None:
     f = lambda v: "   n/a" if v is None else f"{v:11.4g}"  # noqa: E731
     print(f"{d['aircraft']}: V = {d['inputs']['speed']:g} m/s, alpha = "
@@ -308,7 +242,7 @@ def _print_table(d: dict) -> None:
 
 def cmd_evaluate(args) -> int:
     model, op, loads = _point(args)
-    d = loads_to_dict(model, op, loads)
+    d = point_report(model, op, loads)
     if args.json:
         print(json.dumps(d, indent=2))
     else:
@@ -488,12 +422,14 @@ def cmd_evaluate_model(args) -> int:
     return 0
 
 
-def _trim_model(args):
+def _trim_model(args, name=None):
+    """The model of --model (or ``name``): 'lowfi' or a saved model's folder."""
     from trim import TrimModel
 
-    if args.model == "lowfi":
+    name = args.model if name is None else name
+    if name == "lowfi":
         return TrimModel.lowfi(args.aircraft)
-    return TrimModel.load(args.model, None if args.aircraft == "default" else args.aircraft)
+    return TrimModel.load(name, None if args.aircraft == "default" else args.aircraft)
 
 
 def _floats(text, what):
@@ -794,8 +730,7 @@ def _oracle(args):
 
 
 def cmd_verify(args) -> int:
-    from trim import solve_trim
-    from trim.verify import Verification, plot_verification, verify_trims
+    from trim.verify import plot_verification, verify_models
 
     for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol)):
         if not (math.isfinite(v) and v > 0):
@@ -806,18 +741,8 @@ def cmd_verify(args) -> int:
     csv_out = args.out if args.out or args.json else "verify.csv"
     check_outputs([csv_out, args.output], args.force)
     oracle = _oracle(args)
-    models = args.model or ["lowfi"]
-    points, messages, t_oracle = [], [], 0.0
-    for name in models:
-        args.model = name
-        model = _trim_model(args)
-        results = [solve_trim(model, v) for v in speeds]
-        ver = verify_trims(model, results, oracle, args.tol, args.power_tol, spread=model.spread)
-        points += ver.points
-        messages.append(f"{model.name}: {ver.oracle_message}")
-        t_oracle += ver.oracle_time_s
-    ver = Verification(points, oracle.name, args.tol, args.power_tol, "; ".join(messages),
-                       t_oracle)
+    models = [_trim_model(args, name) for name in args.model or ["lowfi"]]
+    ver = verify_models(models, speeds, oracle, args.tol, args.power_tol)
     if csv_out:
         ver.to_csv(csv_out)
     if args.output:
@@ -899,7 +824,7 @@ def cmd_demo(args) -> int:
     _workers(args.workers)  # a bad value fails here, before minutes of training
     if args.quick and args.smoke:
         raise InputError("demo: --quick and --smoke together; give one (--smoke is smaller).")
-    return run_demo(args.output, seed=args.seed, workers=args.workers, argv=args.argv,
+    return run_demo(args.output, seed=args.seed, workers=args.workers, argv=args.argv, run=main,
                     mode="smoke" if args.smoke else "quick" if args.quick else "full")
 
 

@@ -125,7 +125,8 @@ class Dataset:
         return self.outputs[:, idx]
 
 
-def _parse_name(col: str) -> tuple[str, str | None]:
+def parse_column_name(col: str) -> tuple[str, str | None]:
+    """A CSV header cell 'name [unit]' as (name, unit); (name, None) without a unit."""
     col = col.strip()
     if col.endswith("]") and "[" in col:
         name, unit = col[:-1].split("[", 1)
@@ -189,7 +190,7 @@ def _parse(text: str, source: str, check_bounds: bool) -> Dataset:
     if not body:
         raise DataError(f"{source}: no header row and no data. Fix: see docs/data_format.md.")
     rows = list(csv.reader(io.StringIO("\n".join(body))))
-    cols = [_parse_name(c) for c in rows[0]]
+    cols = [parse_column_name(c) for c in rows[0]]
     names = [c[0] for c in cols]
     dup = {n for n in names if names.count(n) > 1}
     if dup:

@@ -170,11 +170,17 @@ def _versions() -> dict:
 
 
 def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: str = "auto",
-             argv=None, mode: str | None = None) -> int:
+             argv=None, mode: str | None = None, run=None) -> int:
     """Run every step into the folder ``out``; write ``report.html`` and ``run.json``.
     ``mode`` is one of :data:`MODES` ("full", "quick", "smoke"; default "quick" if ``quick``
     else "full"). Returns 0 when every step ran (an infeasible trim is a result, not a
-    failure), else 1."""
+    failure), else 1.
+
+    Each step is a ``vtol-aero`` command. ``run(argv) -> exit code`` runs one: ``vtol-aero
+    demo`` passes its own command line's entry point, so every step shares one process and its
+    compiled functions; by default (``run=None``) each step runs as ``python -m vtol_aero.cli``
+    in a process of its own. (This module never imports the command line: the command line
+    imports it.)"""
     mode = mode or ("quick" if quick else "full")
     if mode not in BUDGETS:
         from .model import InputError
@@ -188,15 +194,20 @@ def run_demo(out="vtol-aero-demo", quick: bool = False, seed: int = 0, workers: 
     _check_target(final)
     out = staging_folder(final)  # every step writes here; the old results stay whole meanwhile
     try:
-        return _run(final, out, mode, seed, workers, argv, replace_folder)
+        return _run(final, out, mode, seed, workers, argv, replace_folder, run or _subprocess)
     finally:
         if out.exists():
             shutil.rmtree(out, ignore_errors=True)
 
 
-def _run(final: Path, out: Path, mode, seed, workers, argv, replace_folder) -> int:
-    from .cli import main as cli_main
+def _subprocess(argv) -> int:
+    """One step as its own process: ``python -m vtol_aero.cli ARGV``."""
+    import subprocess
 
+    return subprocess.run([sys.executable, "-m", "vtol_aero.cli", *argv]).returncode
+
+
+def _run(final: Path, out: Path, mode, seed, workers, argv, replace_folder, run) -> int:
     steps = _steps(out, mode, seed, workers)
     for st in steps:
         st.shown, st.staging = str(final), str(out)
@@ -205,7 +216,7 @@ def _run(final: Path, out: Path, mode, seed, workers, argv, replace_folder) -> i
         print(f"[{k}/{len(steps)}] {st.title}: {st.command}", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         try:
-            st.code = cli_main(st.argv)
+            st.code = run(st.argv)
         except SystemExit as exc:  # argparse: a bad flag
             st.code, st.error = int(exc.code or 2), "bad arguments"
         except Exception as exc:  # noqa: BLE001 - recorded in the report, the demo goes on

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import BEMT_TOL, DECAMBER_TOL, UNITS, DataError, _parse_name
+from .data import BEMT_TOL, DECAMBER_TOL, UNITS, DataError, parse_column_name
 from .paper import OUTPUTS, PAPER_INPUTS
 
 __all__ = ["OracleResult", "OracleError", "ReferenceOracle", "CommandOracle", "make_oracle"]
@@ -187,7 +187,7 @@ def _read_outputs(text: str, m: int, names, command: str):
     if not lines:
         return y, status.astype(str), "no output file" if not text else "output file is empty"
     rows = list(csv.reader(lines))
-    header = [_parse_name(c)[0] for c in rows[0]]
+    header = [parse_column_name(c)[0] for c in rows[0]]
     idx = {}
     for n in names:
         if n not in header:

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .aircraft import Aircraft, load_aircraft
-from .bemt import RotorParams, _omega_floor, _softplus, solve_rotor, stack_rotor_params
+from .bemt import RotorParams, omega_floor, softplus, solve_rotor, stack_rotor_params
 from .lattice import LatticeGeometry, build_lattice_geometry
 from .model import Loads, LowFidelityModel, OperatingPoint, RotorState, evaluate_batched
 from .slipstream import EDGE, contraction_ratio
@@ -86,14 +86,14 @@ def section_polar_nonlinear(alpha, cl_max, cd0, cd2, aspect_ratio):
     reversed_ = x > 0.5 * jnp.pi
     xr = jnp.where(reversed_, jnp.pi - x, x)
     cl_lin = a0 * xr
-    cl_pre = cl_max - _softplus(cl_max - cl_lin, 0.04)  # rounded maximum, = cl_lin well below
+    cl_pre = cl_max - softplus(cl_max - cl_lin, 0.04)  # rounded maximum, = cl_lin well below
     cd_pre = cd0 + cd2 * cl_pre**2
     cd_max = 1.11 + 0.018 * jnp.minimum(aspect_ratio, 50.0)
     s_s, c_s = jnp.sin(alpha_s), jnp.cos(alpha_s)
     cd_s = cd0 + cd2 * cl_max**2
     a2 = (cl_max - cd_max * s_s * c_s) * s_s / c_s**2
     b2 = (cd_s - cd_max * s_s**2) / c_s
-    xv = alpha_s + _softplus(xr - alpha_s, 0.01)  # Viterna is evaluated past stall only
+    xv = alpha_s + softplus(xr - alpha_s, 0.01)  # Viterna is evaluated past stall only
     cl_post = 0.5 * cd_max * jnp.sin(2 * xv) + a2 * jnp.cos(xv) ** 2 / jnp.sin(xv)
     cd_post = cd_max * jnp.sin(xv) ** 2 + b2 * jnp.cos(xv)
     w = jax.nn.sigmoid((xr - alpha_s - jnp.radians(2.0)) / jnp.radians(1.0))
@@ -143,10 +143,10 @@ def _rotor_edgewise(p: RotorParams, omega, axis, spin, u_inf, air, n_psi: int) -
     # Blade-relative tangential speed Omega r + mu sin(psi). In the reverse-flow region of the
     # retreating blade (mu > Omega r) it is floored smoothly at 10 % of Omega r: the QPROP
     # triangle needs Ut > 0, and the few reverse-flow stations carry little load.
-    omega_r = _omega_floor(omega) * p.r
+    omega_r = omega_floor(omega) * p.r
     ut_target = omega_r[None, :] + mu * jnp.sin(psi)[:, None]
     floor = 0.1 * omega_r[None, :]
-    ut_blade = floor + _softplus(ut_target - floor, 0.05 * omega_r[None, :])
+    ut_blade = floor + softplus(ut_target - floor, 0.05 * omega_r[None, :])
     ut = omega_r[None, :] - ut_blade  # externally induced tangential velocity (QPROP's ut)
     solve = jax.vmap(lambda u_a, u_t: solve_rotor(p, omega, v_axial, air, u_a, u_t), (None, 0))
     # Glauert's momentum theory in edgewise flow: the disk acts on a mass flux rho A U' with

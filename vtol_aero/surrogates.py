@@ -305,8 +305,9 @@ class PimlB(_Physics):
         return eqx.tree_at(lambda m: m.net, f, replace=jax.tree.map(eqx.is_array, self.net))
 
 
-def _propeller_stats(model: LowFidelityModel, x):
-    """Mean and spread of the solver's (va, vt) per rotor group over inputs x (m, 8)."""
+def propeller_stats(model: LowFidelityModel, x):
+    """The solver's induced velocities at inputs x (m, 8): (m, 6) [m/s], (va, vt) at the
+    starboard tilt rotor, the port tilt rotor and the first hover rotor."""
     i_s, i_p, hover, _ = paper_indices(model)
 
     @jax.jit
@@ -338,7 +339,7 @@ def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | N
     if cfg.kind == "ann":
         return ANN(xn, yn, cfg, _mlp(8, n_out, cfg.width, cfg.depth, cfg.activation, k1))
     if induced_spread is None:
-        induced_spread = _propeller_stats(model, x_train).std(axis=0)
+        induced_spread = propeller_stats(model, x_train).std(axis=0)
     spread = np.maximum(np.asarray(induced_spread, dtype=float), 0.5)  # m/s
     if cfg.kind == "piml-b":
         tn = Normaliser(jnp.zeros(6), jnp.asarray(spread))

@@ -41,13 +41,13 @@ from .surrogates import (
     PimlB,
     Surrogate,
     SurrogateConfig,
-    _propeller_stats,
     build,
+    propeller_stats,
 )
 
 __all__ = ["TrainConfig", "History", "train", "save_model", "load_model", "ModelFileError",
            "Ensemble", "rmse", "kfold", "MODEL_FORMAT", "load_meta", "is_ensemble",
-           "select_regularisation", "CV_GRID",
+           "select_regularisation", "CV_GRID", "train_on_dataset", "Trained",
            "load_any"]
 
 MODEL_FORMAT = 2  # 2: model.json carries a sha256 of its own content
@@ -165,7 +165,7 @@ def _pretrain(sur: PimlA, x_box_lo, x_box_hi, tc: TrainConfig, progress: bool):
     rng_seed = tc.seed + 1000
     u = qmc.LatinHypercube(d=8, seed=rng_seed).random(tc.pretrain_points)
     x = jnp.asarray(x_box_lo + u * (x_box_hi - x_box_lo))
-    v = _propeller_stats(sur.model, np.asarray(x))  # (m, 6)
+    v = propeller_stats(sur.model, np.asarray(x))  # (m, 6)
     target = jnp.concatenate([jnp.zeros((x.shape[0], 3)), jnp.asarray(v)], axis=1)
     target_z = target / sur.t_norm.std
 
