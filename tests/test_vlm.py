@@ -83,3 +83,65 @@ def test_symmetric_section_gives_no_lift_at_zero_alpha():
     m = _model(wing_dict(span=6.0))
     loads = m.evaluate(speed=20.0, alpha_deg=0.0)
     assert abs(float(loads.coefficients[0])) < 1e-12
+
+
+# ------------------------------------------------------------------ the lattice built in JAX
+def test_a_rebuilt_lattice_equals_the_one_built_from_the_changed_file():
+    """LatticeBuilder + planform (JAX, from the file's plan) against the lattice of the aircraft
+    file with the same change made by vtol_aero.variants and parsed afresh: the same panels."""
+    from vtol_aero.lattice import LatticeBuilder, planform
+    from vtol_aero.variants import aircraft_variant
+
+    b = LatticeBuilder(vtol_aero.load_aircraft("default"))
+    cases = [({"surface.wing.span_scale": 1.15}, ("wing", {"span_scale": 1.15})),
+             ({"surface.htail.chord_scale": 0.9}, ("htail", {"chord_scale": 0.9})),
+             ({"surface.wing.twist_offset_deg": 2.0}, ("wing", {"twist_offset": np.radians(2)})),
+             ({"surface.fin.span_scale": 1.2}, ("fin", {"span_scale": 1.2}))]
+    for change, (name, kw) in cases:
+        want = build_lattice_geometry(aircraft_variant("default", change))
+        got = b.geometry(planform(b.params, name, **kw))
+        for field in ("a", "b", "cp", "normal0", "theta0", "control_gain", "strip_chord",
+                      "strip_width", "strip_center", "corners"):
+            np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12,
+                                       err_msg=f"{change}: {field}")
+
+
+def test_geometry_derivatives_of_the_loads_match_finite_differences():
+    """d(CL, Cl, Cm)/d(span, chord, twist, sweep, dihedral of the wing; x of the tail's tip
+    section) through the rebuilt lattice, solve and loads, against central differences: a
+    tapered wing with a break, dihedral, washout, NACA camber and ailerons (a tapered hinge),
+    and a tail with an elevator, both deflected, in sideslip."""
+    from vtol_aero.lattice import LatticeBuilder, planform
+
+    d = wing_dict(span=6.0, panels_chord=4, panels_span=6, sections=[
+        {"le": [0.0, 0.0, 0.0], "chord": 1.0, "twist_deg": 2.0},
+        {"le": [0.1, 1.5, 0.1], "chord": 0.8, "twist_deg": 1.0},
+        {"le": [0.3, 3.0, 0.3], "chord": 0.5, "twist_deg": -1.0}])
+    d["surface"][0]["airfoil"] = {"naca": "2412"}
+    d["surface"][0]["control"] = [{"name": "aileron", "hinge": [0.7, 0.8], "span": [0.5, 1.0],
+                                   "mirror_sign": -1}]
+    d["surface"].append({"name": "tail", "mirror": True, "panels_chord": 3, "panels_span": 4,
+                         "section": [{"le": [3.0, 0.0, 0.2], "chord": 0.5},
+                                     {"le": [3.2, 1.0, 0.2], "chord": 0.35}],
+                         "control": [{"name": "elevator", "hinge": 0.7}]})
+    ac = vtol_aero.parse_aircraft(d)
+    model = vtol_aero.LowFidelityModel(ac)
+    b = LatticeBuilder(ac)
+    op = model.operating_point(speed=20.0, alpha_deg=3.0, beta_deg=2.0,
+                               deflect_deg={"aileron": 2.0, "elevator": -3.0})
+
+    @jax.jit
+    def coeffs(z):
+        p = planform(b.params, "wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
+                     sweep=z[3], dihedral=z[4])
+        p["tail"] = dict(p["tail"], le=jnp.asarray(p["tail"]["le"]).at[-1, 0].add(z[5]))
+        c = model.with_lattice(b.lattice(p))(op).coefficients
+        return c[jnp.array([0, 3, 4])]  # CL, Cl, Cm
+
+    z0 = jnp.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    jac = np.asarray(jax.jit(jax.jacfwd(coeffs))(z0))
+    h = 1e-5
+    fd = np.stack([(np.asarray(coeffs(z0.at[k].add(h))) - np.asarray(coeffs(z0.at[k].add(-h))))
+                   / (2 * h) for k in range(6)], axis=1)
+    assert np.all(np.abs(fd).max(axis=0) > 1e-4)  # every parameter moves something
+    np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)

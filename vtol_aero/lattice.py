@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 
 from .aircraft import Aircraft, Surface
 from .airfoils import naca4_camber
 
-__all__ = ["LatticeGeometry", "build_lattice_geometry", "naca4_camber", "section_fractions"]
+__all__ = ["LatticeGeometry", "LatticeBuilder", "build_lattice_geometry", "planform",
+           "naca4_camber", "section_fractions"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,13 +65,18 @@ def _spacing(n: int, kind: str) -> np.ndarray:
     return _spaced(np.linspace(0.0, 1.0, n + 1), kind)
 
 
-def lofted(tq, t_sec, chords, values, chord_q):
+def lofted(tq, t_sec, chords, values, chord_q, axis=None, xp=np):
     """An angle (incidence, mean-line slope) between sections, as the straight-line loft of the
     two section shapes gives it: heights scale with chord, so the angle is chord-weighted,
     (c0 v0 (1 - f) + c1 v1 f) / c. Interpolating the angle itself understates a tapered wing's
     washout: AVL gives 2.6 times our zero-alpha CL on a 2:1 tapered wing twisted +2 to -2 deg
-    when the angle is interpolated (docs/avl.md)."""
-    return np.interp(tq, t_sec, np.asarray(chords) * np.asarray(values)) / chord_q
+    when the angle is interpolated (docs/avl.md). ``axis=0``: ``values`` (n_sec, m) holds m
+    angles per section, one result column each. ``xp``: numpy, or jax.numpy to trace it."""
+    cv = xp.asarray(chords) * xp.asarray(values)
+    if axis is None:
+        return xp.interp(tq, t_sec, cv) / chord_q
+    return xp.stack([xp.interp(tq[..., 0], t_sec, cv[:, i]) for i in range(cv.shape[1])],
+                    axis=-1) / chord_q
 
 
 def _chordwise(surface: Surface):
@@ -119,7 +126,79 @@ def _snapped(t: np.ndarray, targets) -> np.ndarray:
     return t
 
 
-def _half(surface: Surface, mirror: bool):
+@dataclass(frozen=True, eq=False)
+class _SurfacePlan:
+    """What stays fixed while a surface's sections move: panel counts and spacing, which strip
+    edges sit on sections or control ends, mean-line slopes at the control points, which strips
+    each control covers, and where the surface's panels go in the lattice. Built in numpy from the
+    file; the numbers that move (leading edges, chords, twists) are the builder's parameters."""
+
+    name: str
+    index: int
+    component: int
+    mirror: bool
+    n_span: int
+    n_chord: int
+    # strip-edge fractions of the semispan: t_fixed + t_select @ (section fractions), so an edge
+    # snapped onto an inner section moves with it (t_select: (n + 1, n_sec), one 1 per such edge)
+    t_fixed: np.ndarray  # (n + 1,)
+    t_select: np.ndarray  # (n + 1, n_sec)
+    w: np.ndarray  # (n,) where the control station sits within its strip
+    yz_arc: bool  # section fractions from the y-z arc length (else the 3-D one)
+    xi: np.ndarray  # (n_chord + 1,) chordwise panel edges
+    x_vortex: np.ndarray  # (n_chord,)
+    x_control: np.ndarray  # (n_chord,)
+    slope_sec: np.ndarray  # (n_sec, n_chord) mean-line slope at the control points
+    claf_sec: np.ndarray  # (n_sec,)
+    polar_sec: np.ndarray  # (n_sec, 3) cd0, cd2, cl_max
+    # per control of this surface: (aircraft control index, hinge, hinge_end or None, span,
+    # gain, mirror_sign, mask (n,) of the strips it covers)
+    controls: tuple
+
+
+def _fractions(le, yz_arc: bool, xp):
+    """:func:`section_fractions` with the arc chosen in advance (differentiable in JAX)."""
+    d = xp.diff(le, axis=0)
+    d = d[:, 1:] if yz_arc else d
+    seg = xp.sqrt(xp.sum(d * d, axis=1))
+    return xp.concatenate([xp.zeros(1), xp.cumsum(seg)]) / xp.sum(seg)
+
+
+def _surface_plan(aircraft: Aircraft, isurf: int, comps: list) -> _SurfacePlan:
+    surf = aircraft.surfaces[isurf]
+    xi, x_vortex, x_control = _chordwise(surf)
+    le = np.array([sec.le for sec in surf.sections], dtype=float)
+    seg = np.linalg.norm(np.diff(le[:, 1:], axis=0), axis=1)
+    yz_arc = not np.any(seg < 1e-9)
+    t_sec = section_fractions(le)
+    n = surf.panels_span
+    t0 = _spacing(n, surf.spacing_span)
+    ends = [e for c in surf.controls for e in c.span]
+    t = _snapped(t0, [*t_sec[1:-1], *ends])
+    t_fixed, t_select = t.copy(), np.zeros((n + 1, len(t_sec)))
+    for j in range(1, n):
+        k = np.flatnonzero(np.abs(t_sec - t[j]) < 1e-12)
+        if k.size:  # on a section: it moves with the section
+            t_fixed[j], t_select[j, k[0]] = 0.0, 1.0
+    w = (_spaced((np.arange(n) + 0.5) / n, surf.spacing_span) - t0[:-1]) / np.diff(t0)
+    t_cp = t[:-1] + w * np.diff(t)
+    controls = []
+    for ctl in surf.controls:
+        mask = (ctl.span[0] <= t_cp) & (t_cp <= ctl.span[1])
+        controls.append((aircraft.control_names.index(ctl.name), ctl.hinge, ctl.hinge_end,
+                         tuple(ctl.span), ctl.gain, ctl.mirror_sign, mask))
+    return _SurfacePlan(
+        name=surf.name, index=isurf, component=comps.index(surf.component or surf.name),
+        mirror=surf.mirror, n_span=n, n_chord=surf.panels_chord, t_fixed=t_fixed,
+        t_select=t_select, w=w, yz_arc=yz_arc, xi=xi,
+        x_vortex=x_vortex, x_control=x_control, slope_sec=_section_slopes(surf, x_control),
+        claf_sec=np.array([sec.claf for sec in surf.sections], dtype=float),
+        polar_sec=np.array([surf.section_polar(i) for i in range(len(surf.sections))],
+                           dtype=float),
+        controls=tuple(controls))
+
+
+def _half(plan: _SurfacePlan, le, chord, twist, t_sec, mirror: bool, xp):
     """Strips of one side: node leading edges and chords, and per strip its control station
     ``t_cp`` with the leading edge, chord and twist there.
 
@@ -129,123 +208,192 @@ def _half(surface: Surface, mirror: bool):
     "Vortex Lattice Spacing Distributions"). Also as there, the strip edge nearest each inner
     section and each control's span end is moved onto it, so a break or a control edge never
     cuts a strip."""
-    le = np.array([s.le for s in surface.sections])
-    ch = np.array([s.chord for s in surface.sections])
-    tw = np.array([s.twist for s in surface.sections])
-    t_sec = _section_t(surface)
-    n = surface.panels_span
-    t0 = _spacing(n, surface.spacing_span)
-    t = _snapped(t0, [*t_sec[1:-1], *(e for c in surface.controls for e in c.span)])
+    t = xp.asarray(plan.t_fixed) + xp.asarray(plan.t_select) @ t_sec  # snapped edges move
 
     def at(tq):
-        c = np.interp(tq, t_sec, ch)
-        return (np.array([np.interp(tq, t_sec, le[:, k]) for k in range(3)]).T, c,
-                lofted(tq, t_sec, ch, tw, c))
+        c = xp.interp(tq, t_sec, chord)
+        pos = xp.stack([xp.interp(tq, t_sec, le[:, k]) for k in range(3)], axis=-1)
+        return pos, c, lofted(tq, t_sec, chord, twist, c, xp=xp)
 
     le_t, c_t, _ = at(t)
     # the control station keeps its place within its strip when the strip's edges move
-    w = (_spaced((np.arange(n) + 0.5) / n, surface.spacing_span) - t0[:-1]) / np.diff(t0)
-    t_cp = t[:-1] + w * np.diff(t)
+    t_cp = t[:-1] + plan.w * xp.diff(t)
     le_cp, c_cp, tw_cp = at(t_cp)
     if mirror:
-        flip = np.array([1.0, -1.0, 1.0])
+        flip = xp.asarray([1.0, -1.0, 1.0])
         # keep each bound vortex running left -> right so normals point the same way
         return (le_t[::-1] * flip, c_t[::-1], t[::-1], t_cp[::-1], le_cp[::-1] * flip,
                 c_cp[::-1], tw_cp[::-1])
     return le_t, c_t, t, t_cp, le_cp, c_cp, tw_cp
 
 
+def _unit(v, xp):
+    return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True))
+
+
+def _surface_arrays(plan: _SurfacePlan, n_controls: int, le, chord, twist, mirrored: bool,
+                    xp):
+    """Panels (n strips x n_chord, in strip-major order) and strips of one side of a surface."""
+    x_hat = xp.asarray([1.0, 0.0, 0.0])
+    t_sec = _fractions(le, plan.yz_arc, xp)
+    le_t, c_t, t_node, t_mid, le_cp, c_cp, tw_mid = _half(plan, le, chord, twist, t_sec,
+                                                         mirrored, xp)
+    n, m = plan.n_span, plan.n_chord
+    p0, p1 = le_t[:-1], le_t[1:]  # (n, 3)
+    c0, c1 = c_t[:-1, None], c_t[1:, None]  # (n, 1)
+    sdir = _unit(p1 - p0, xp)
+    n0 = _unit(xp.cross(x_hat, sdir), xp)
+    hinge = xp.cross(n0, x_hat)
+    cmid = 0.5 * (c_t[:-1] + c_t[1:])
+    slope = lofted(t_mid[:, None], t_sec, chord[:, None], plan.slope_sec, c_cp[:, None],
+                   axis=0, xp=xp)  # (n, m)
+    # AVL's CLAF: the control point moves aft of the bound vortex by claf / 2 panels
+    claf = xp.interp(t_mid, t_sec, plan.claf_sec)[:, None]
+    polar = xp.stack([xp.interp(t_mid, t_sec, plan.polar_sec[:, k]) for k in range(3)], axis=1)
+    q = xp.asarray(plan.x_vortex)[None, :]  # (1, m)
+    xa, xb = plan.xi[:-1], plan.xi[1:]
+    a = p0[:, None, :] + (c0 * q)[..., None] * x_hat
+    b = p1[:, None, :] + (c1 * q)[..., None] * x_hat
+    xc = q + claf * (xp.asarray(plan.x_control)[None, :] - q)
+    cpt = le_cp[:, None, :] + (c_cp[:, None] * xc)[..., None] * x_hat
+    gain = [xp.zeros((n, m)) for _ in range(n_controls)]
+    for ic, h, h_end, span, g, sign, mask in plan.controls:
+        mask = mask[::-1] if mirrored else mask
+
+        def hinge_at(f, h=h, h_end=h_end, span=span):
+            if h_end is None:
+                return xp.full_like(f, h)
+            return h + (h_end - h) * (f - span[0]) / (span[1] - span[0])
+
+        # the part of the panel aft of the hinge turns with the control
+        aft = xp.clip((xb[None, :] - hinge_at(t_mid)[:, None]) / (xb - xa)[None, :], 0.0, 1.0)
+        # the surface turns about its hinge line (AVL's XYZhvec = 0): on a swept hinge, the
+        # normal's streamwise tilt is cos(sweep) smaller
+        h0 = p0 + (c0[:, 0] * hinge_at(t_node[:-1]))[:, None] * x_hat
+        h1 = p1 + (c1[:, 0] * hinge_at(t_node[1:]))[:, None] * x_hat
+        along = xp.sum(hinge * _unit(h1 - h0, xp), axis=1)
+        col = aft * (along * g * (sign if mirrored else 1.0) * mask)[:, None]
+        gain[ic] = gain[ic] + col
+    corners = xp.stack([p0[:, None, :] + (c0 * xa)[..., None] * x_hat,
+                         p1[:, None, :] + (c1 * xa)[..., None] * x_hat,
+                         p1[:, None, :] + (c1 * xb)[..., None] * x_hat,
+                         p0[:, None, :] + (c0 * xb)[..., None] * x_hat], axis=2)
+    gain = xp.stack(gain, axis=-1) if n_controls else xp.zeros((n, m, 0))
+    rep = lambda v: xp.broadcast_to(v[:, None, :], (n, m, 3)).reshape(-1, 3)  # noqa: E731
+    panels = {"a": a.reshape(-1, 3), "b": b.reshape(-1, 3), "cp": cpt.reshape(-1, 3),
+              "normal0": rep(n0), "span_dir": rep(sdir), "hinge_axis": rep(hinge),
+              "theta0": (tw_mid[:, None] - xp.arctan(slope)).reshape(-1),
+              "control_gain": gain.reshape(n * m, n_controls),
+              "panel_weight": xp.broadcast_to(xp.asarray(xb - xa), (n, m)).reshape(-1),
+              "corners": corners.reshape(-1, 4, 3)}
+    strips = {"strip_chord": cmid, "strip_width": xp.sqrt(xp.sum((p1 - p0) ** 2, axis=1)),
+              "strip_center": 0.5 * (p0 + p1) + (0.25 * cmid)[:, None] * x_hat,
+              "strip_normal": n0, "strip_cd0": polar[:, 0], "strip_cd2": polar[:, 1],
+              "strip_cl_max": polar[:, 2]}
+    return panels, strips
+
+
+class LatticeBuilder:
+    """The lattice of an aircraft as a pure JAX function of its surfaces' sections.
+
+    ``builder.params`` is the file's geometry, ``{surface name: {"le": (n_sec, 3) [m],
+    "chord": (n_sec,) [m], "twist": (n_sec,) [rad]}}``; :meth:`arrays` maps any such pytree to
+    the lattice's arrays, and :meth:`lattice` to a factorised
+    :class:`vtol_aero.vlm.VortexLattice`. Both can be jitted and differentiated, so a geometry
+    change is a compiled rebuild and its derivatives come from JAX (:func:`planform` maps span,
+    chord, sweep, dihedral and twist changes onto the sections). What stays fixed is the
+    topology: panel counts, spacing, and which strip edges sit on sections and control ends (a
+    change that moves a section past a strip edge keeps the edge assignment of the file).
+
+    >>> b = LatticeBuilder(load_aircraft("default"))                    # doctest: +SKIP
+    >>> vl = jax.jit(b.lattice)(planform(b.params, "wing", span_scale=1.1))  # doctest: +SKIP
+    """
+
+    def __init__(self, aircraft: Aircraft):
+        comps = list(dict.fromkeys(s.component or s.name for s in aircraft.surfaces))
+        self.aircraft = aircraft
+        self.plans = tuple(_surface_plan(aircraft, i, comps) for i in range(len(aircraft.surfaces)))
+        self.params = {s.name: {"le": np.array([sec.le for sec in s.sections], dtype=float),
+                                "chord": np.array([sec.chord for sec in s.sections], dtype=float),
+                                "twist": np.array([sec.twist for sec in s.sections], dtype=float)}
+                       for s in aircraft.surfaces}
+        halves = [(p, m) for p in self.plans for m in ((False, True) if p.mirror else (False,))]
+        self._halves = tuple(halves)
+        self.strip = np.repeat(np.arange(sum(p.n_span for p, _ in halves)),
+                               np.concatenate([np.full(p.n_span, p.n_chord) for p, _ in halves])
+                               ).astype(np.int32) if halves else np.zeros(0, np.int32)
+        self.component = np.concatenate(
+            [np.full(p.n_span * p.n_chord, p.component) for p, _ in halves]).astype(np.int32) \
+            if halves else np.zeros(0, np.int32)
+        self.strip_surface = np.concatenate(
+            [np.full(p.n_span, p.index) for p, _ in halves]).astype(np.int32) \
+            if halves else np.zeros(0, np.int32)
+
+    @property
+    def n_strips(self) -> int:
+        return int(self.strip_surface.shape[0])
+
+    def arrays(self, params=None, xp=jnp) -> dict:
+        """The lattice's arrays (the fields of :class:`LatticeGeometry` that are arrays) at
+        ``params`` (default: the file's): pure JAX with ``xp=jax.numpy`` (the default), numpy
+        with ``xp=numpy`` (the same numbers without tracing or compiling anything)."""
+        params = self.params if params is None else params
+        nc = len(self.aircraft.control_names)
+
+        def get(name, key):
+            return xp.asarray(params[name][key], dtype=float)
+
+        parts = [_surface_arrays(plan, nc, get(plan.name, "le"), get(plan.name, "chord"),
+                                 get(plan.name, "twist"), mirrored, xp)
+                 for plan, mirrored in self._halves]
+        out = {k: xp.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+        out.update({k: xp.concatenate([p[1][k] for p in parts]) for k in parts[0][1]})
+        return out
+
+    def geometry(self, params=None) -> LatticeGeometry:
+        """:meth:`arrays` in numpy as a :class:`LatticeGeometry` (what the model, its plots and
+        reports read)."""
+        if params is not None:
+            params = {k: {f: np.asarray(v) for f, v in d.items()} for k, d in params.items()}
+        arr = self.arrays(params, xp=np)
+        return LatticeGeometry(
+            **arr, strip=self.strip, strip_surface=self.strip_surface,
+            component=self.component, surface_names=tuple(s.name for s in self.aircraft.surfaces),
+            control_names=self.aircraft.control_names)
+
+    def lattice(self, params=None, core=None):
+        """The factorised :class:`vtol_aero.vlm.VortexLattice` at ``params``. Pure JAX."""
+        from .vlm import assemble_vortex_lattice
+
+        return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
+                                       self.n_strips, core=core)
+
+
+def planform(params, surface: str, span_scale=1.0, chord_scale=1.0, twist_offset=0.0,
+             sweep=0.0, dihedral=0.0):
+    """``params`` of :class:`LatticeBuilder` with one surface changed (pure JAX, so each change
+    is differentiable): its span stretched by ``span_scale`` about its root section (chords and x
+    positions kept, as ``surface.NAME.span_scale`` in :mod:`vtol_aero.variants`, except that a
+    mirrored wing is stretched about its root, not about y = 0), chords times ``chord_scale``,
+    ``twist_offset`` [rad] added to every section, the leading edge swept back by ``sweep``
+    [rad] and lifted by ``dihedral`` [rad], each about the root section, in proportion to the
+    distance from the root in the y-z plane."""
+    if surface not in params:
+        raise KeyError(f"planform: no surface {surface!r}; the lattice has {sorted(params)}.")
+    p = {k: dict(v) for k, v in params.items()}
+    s = p[surface]
+    le = jnp.asarray(s["le"], dtype=float)
+    root = le[0]
+    rel = le - root
+    le = root + rel * jnp.array([1.0, span_scale, span_scale])
+    r2 = jnp.sum((le - root)[:, 1:] ** 2, axis=1)
+    r = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # finite gradient at root
+    le = le + jnp.stack([jnp.tan(sweep) * r, jnp.zeros_like(r), jnp.tan(dihedral) * r], axis=1)
+    s.update(le=le, chord=jnp.asarray(s["chord"]) * chord_scale,
+             twist=jnp.asarray(s["twist"]) + twist_offset)
+    return p
+
+
 def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:
-    controls = aircraft.control_names
-    out: dict[str, list] = {k: [] for k in (
-        "a", "b", "cp", "n0", "sd", "ha", "th", "comp", "gain", "strip", "corners", "weight")}
-    strips: dict[str, list] = {k: [] for k in (
-        "chord", "width", "center", "normal", "cd0", "cd2", "clmax", "surf")}
-    x_hat = np.array([1.0, 0.0, 0.0])
-    n_strip = 0
-    comps = list(dict.fromkeys(s.component or s.name for s in aircraft.surfaces))
-    for isurf, surf in enumerate(aircraft.surfaces):
-        xi, x_vortex, x_control = _chordwise(surf)
-        t_sec = _section_t(surf)
-        slope_sec = _section_slopes(surf, x_control)
-        claf_sec = np.array([s.claf for s in surf.sections])
-        ch_sec = np.array([s.chord for s in surf.sections])
-        polar_sec = np.array([surf.section_polar(i) for i in range(len(surf.sections))])
-        for mirrored in (False, True) if surf.mirror else (False,):
-            le_t, c_t, t_node, t_mid, le_cp, c_cp, tw_mid = _half(surf, mirrored)
-            for k in range(len(t_mid)):
-                p0, p1 = le_t[k], le_t[k + 1]
-                c0, c1 = c_t[k], c_t[k + 1]
-                sdir = (p1 - p0) / np.linalg.norm(p1 - p0)
-                n0 = np.cross(x_hat, sdir)
-                nn = np.linalg.norm(n0)
-                if nn < 1e-9:
-                    raise ValueError(f"surface '{surf.name}': a strip runs along x; sections must "
-                                     "advance in y or z")
-                n0 = n0 / nn
-                hinge = np.cross(n0, x_hat)  # unit: n0 is perpendicular to x
-                cmid = 0.5 * (c0 + c1)
-                frac = t_mid[k]
-                slope = np.array([lofted(frac, t_sec, ch_sec, col, c_cp[k])
-                                  for col in slope_sec.T])
-                # AVL's CLAF: the control point moves aft of the bound vortex by claf / 2 panels
-                claf = float(np.interp(frac, t_sec, claf_sec))
-                polar = [float(np.interp(frac, t_sec, col)) for col in polar_sec.T]
-                for i in range(surf.panels_chord):
-                    xa, xb = xi[i], xi[i + 1]
-                    q = x_vortex[i]
-                    a = p0 + x_hat * c0 * q
-                    b = p1 + x_hat * c1 * q
-                    xc = q + claf * (x_control[i] - q)
-                    cpt = le_cp[k] + x_hat * c_cp[k] * xc
-                    gain = np.zeros(len(controls))
-                    for ctl in surf.controls:
-                        if ctl.span[0] <= frac <= ctl.span[1]:
-                            # the part of the panel aft of the hinge turns with the control
-                            aft = np.clip((xb - ctl.hinge_at(frac)) / (xb - xa), 0.0, 1.0)
-                            # the surface turns about its hinge line (AVL's XYZhvec = 0): on a
-                            # swept hinge, the normal's streamwise tilt is cos(sweep) smaller
-                            h0 = p0 + x_hat * c0 * ctl.hinge_at(t_node[k])
-                            h1 = p1 + x_hat * c1 * ctl.hinge_at(t_node[k + 1])
-                            along = float(hinge @ (h1 - h0)) / float(np.linalg.norm(h1 - h0))
-                            gain[controls.index(ctl.name)] = aft * along * ctl.gain * (
-                                ctl.mirror_sign if mirrored else 1.0)
-                    out["a"].append(a)
-                    out["b"].append(b)
-                    out["cp"].append(cpt)
-                    out["n0"].append(n0)
-                    out["sd"].append(sdir)
-                    out["ha"].append(hinge)
-                    out["comp"].append(comps.index(surf.component or surf.name))
-                    out["th"].append(tw_mid[k] - np.arctan(slope[i]))
-                    out["gain"].append(gain)
-                    out["strip"].append(n_strip)
-                    out["weight"].append(xb - xa)
-                    out["corners"].append([p0 + x_hat * c0 * xa, p1 + x_hat * c1 * xa,
-                                           p1 + x_hat * c1 * xb, p0 + x_hat * c0 * xb])
-                strips["chord"].append(cmid)
-                strips["width"].append(np.linalg.norm(p1 - p0))
-                strips["center"].append(0.5 * (p0 + p1) + x_hat * 0.25 * cmid)
-                strips["normal"].append(n0)
-                strips["cd0"].append(polar[0])
-                strips["cd2"].append(polar[1])
-                strips["clmax"].append(polar[2])
-                strips["surf"].append(isurf)
-                n_strip += 1
-    arr = lambda v: np.asarray(v, dtype=float)  # noqa: E731
-    return LatticeGeometry(
-        a=arr(out["a"]).reshape(-1, 3), b=arr(out["b"]).reshape(-1, 3),
-        cp=arr(out["cp"]).reshape(-1, 3), normal0=arr(out["n0"]).reshape(-1, 3),
-        span_dir=arr(out["sd"]).reshape(-1, 3), hinge_axis=arr(out["ha"]).reshape(-1, 3),
-        theta0=arr(out["th"]),
-        control_gain=arr(out["gain"]).reshape(len(out["a"]), len(controls)),
-        strip=np.asarray(out["strip"], dtype=np.int32), panel_weight=arr(out["weight"]),
-        strip_chord=arr(strips["chord"]), strip_width=arr(strips["width"]),
-        strip_center=arr(strips["center"]).reshape(-1, 3),
-        strip_normal=arr(strips["normal"]).reshape(-1, 3),
-        strip_cd0=arr(strips["cd0"]), strip_cd2=arr(strips["cd2"]),
-        strip_cl_max=arr(strips["clmax"]), strip_surface=np.asarray(strips["surf"], np.int32),
-        component=np.asarray(out["comp"], dtype=np.int32),
-        surface_names=tuple(s.name for s in aircraft.surfaces), control_names=controls,
-        corners=arr(out["corners"]).reshape(-1, 4, 3),
-    )
+    """The lattice of the aircraft file (numpy arrays; :class:`LatticeBuilder` in JAX)."""
+    return LatticeBuilder(aircraft).geometry()

@@ -320,6 +320,18 @@ class LowFidelityModel(eqx.Module):
         coeffs = jnp.where(q > 0.0, raw / (q_safe * scale), jnp.nan)
         return f_wind, m_body, coeffs, raw / (self.q_ref * scale)
 
+    def with_lattice(self, vlm: VortexLattice) -> LowFidelityModel:
+        """This model with another lattice of the same panel count: the way to a geometry
+        derivative. ``vlm`` from :meth:`vtol_aero.lattice.LatticeBuilder.lattice` is a pure JAX
+        function of the sections, so ``jax.grad(lambda p: m.with_lattice(b.lattice(p))(op)...)``
+        differentiates loads with respect to span, chord, sweep, dihedral, twist or any section
+        position. (``geometry``, for plots and reports, stays the file's.)"""
+        if self.vlm is None or vlm.a.shape != self.vlm.a.shape:
+            raise InputError(f"with_lattice: a lattice of {vlm.a.shape[0]} panels for a model "
+                             f"of {0 if self.vlm is None else self.vlm.a.shape[0]}. Fix: build "
+                             "it with LatticeBuilder(model.aircraft).")
+        return eqx.tree_at(lambda m: m.vlm, self, vlm)
+
     def __call__(self, op: OperatingPoint) -> Loads:
         """Both stages for one operating point (``jax.vmap`` it for a batch)."""
         rotors, _ = self.propeller(op)

@@ -17,15 +17,16 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .lattice import LatticeGeometry
 
 __all__ = [
     "VortexLattice",
     "build_vortex_lattice",
+    "assemble_vortex_lattice",
     "segment_velocity",
     "horseshoe_velocity",
+    "horseshoe_influence",
     "rotated_normals",
     "solve_circulation",
     "panel_forces",
@@ -62,6 +63,40 @@ def horseshoe_velocity(p, a, b, far, core):
             + segment_velocity(p, b, b + x_far, core))
 
 
+def _segment_components(p, x1, x2, core4):
+    """:func:`segment_velocity` on components: ``p``, ``x1``, ``x2`` are triples of arrays that
+    broadcast against each other, ``core4`` the core radius to the fourth power. Every operation
+    is elementwise on arrays of the broadcast shape, so XLA fuses the whole influence matrix into
+    one loop (7x faster than the (M, N, 3) form at 400 panels)."""
+    r1x, r1y, r1z = p[0] - x1[0], p[1] - x1[1], p[2] - x1[2]
+    r2x, r2y, r2z = p[0] - x2[0], p[1] - x2[1], p[2] - x2[2]
+    r0x, r0y, r0z = x2[0] - x1[0], x2[1] - x1[1], x2[2] - x1[2]
+    cx = r1y * r2z - r1z * r2y
+    cy = r1z * r2x - r1x * r2z
+    cz = r1x * r2y - r1y * r2x
+    cr2 = cx * cx + cy * cy + cz * cz
+    r02 = r0x * r0x + r0y * r0y + r0z * r0z
+    n1 = jnp.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + 1e-30)
+    n2 = jnp.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + 1e-30)
+    proj = r0x * (r1x / n1 - r2x / n2) + r0y * (r1y / n1 - r2y / n2) + r0z * (r1z / n1 - r2z / n2)
+    k = proj / (4.0 * jnp.pi * jnp.sqrt(cr2 * cr2 + core4 * r02 * r02))
+    return cx * k, cy * k, cz * k
+
+
+def horseshoe_influence(points, a, b, far, core4):
+    """Velocity components (vx, vy, vz), each (M, N), at ``points`` (M, 3) of the N unit
+    horseshoes ``a`` -> ``b`` (N, 3) (as :func:`horseshoe_velocity`); ``core4`` is a scalar or an
+    (M, N) array of core radii to the fourth power."""
+    p = tuple(points[:, k][:, None] for k in range(3))
+    a_ = tuple(a[:, k][None, :] for k in range(3))
+    b_ = tuple(b[:, k][None, :] for k in range(3))
+    a_far = (a_[0] + far, a_[1], a_[2])
+    b_far = (b_[0] + far, b_[1], b_[2])
+    legs = (_segment_components(p, a_far, a_, core4), _segment_components(p, a_, b_, core4),
+            _segment_components(p, b_, b_far, core4))
+    return tuple(legs[0][k] + legs[1][k] + legs[2][k] for k in range(3))
+
+
 class VortexLattice(eqx.Module):
     """The lattice's arrays and its geometry-only precomputations (JAX arrays)."""
 
@@ -86,7 +121,7 @@ class VortexLattice(eqx.Module):
     strip_cl_max: jax.Array
     aic_lu: jax.Array  # (N, N) LU factors of the normal-wash influence matrix
     aic_piv: jax.Array  # (N,)
-    w_mid: jax.Array  # (3N, N): row 3i+k = velocity component k at bound midpoint i per unit
+    w_mid: jax.Array  # (3N, N): row k N + i = velocity component k at bound midpoint i per unit
     # circulation j (a plain matrix, so an evaluation is one matrix-vector product)
     n_strips: int = eqx.field(static=True)
 
@@ -99,7 +134,23 @@ COMPONENT_CORE_WIDTHS = 2.0
 
 
 def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> VortexLattice:
-    """Assemble and factorise the influence matrix once for a lattice geometry.
+    """Assemble and factorise the influence matrix once for a lattice geometry (see
+    :func:`assemble_vortex_lattice`)."""
+    arrays = {k: getattr(geom, k) for k in _ARRAY_FIELDS}
+    # compiled once per panel count (run eagerly, its many small operations cost more)
+    return _assemble_compiled(arrays, geom.strip, geom.component, geom.n_strips, core=core)
+
+
+# the array fields of LatticeGeometry that assemble_vortex_lattice reads
+_ARRAY_FIELDS = ("a", "b", "cp", "normal0", "span_dir", "hinge_axis", "theta0", "control_gain",
+                 "panel_weight", "corners", "strip_chord", "strip_width", "strip_center",
+                 "strip_normal", "strip_cd0", "strip_cd2", "strip_cl_max")
+
+
+def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
+                            core=None) -> VortexLattice:
+    """Assemble and factorise the influence matrix of a lattice's arrays (pure JAX in the arrays:
+    jit it, differentiate it; ``strip`` and ``component`` (N,) are fixed integer arrays).
 
     ``core`` [m], if given, is one core radius for every pair of panels. By default a panel sees
     the vortices of its own component with a core of 1 % of the shortest bound leg, and those of
@@ -107,38 +158,43 @@ def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> Vo
     y-z plane (AVL's rule, ``avl_doc.txt``: "AVL relaxes this requirement by employing a finite
     core size for each vortex on a surface which is influencing a control point in another
     surface")."""
-    a = jnp.asarray(geom.a)
-    b = jnp.asarray(geom.b)
-    cp = jnp.asarray(geom.cp)
-    mid = 0.5 * (a + b)
-    pts = np.concatenate([geom.a, geom.b])
-    far = 1.0e3 * float(np.max(np.ptp(pts, axis=0)))
-    if core is None:
-        own = 0.01 * float(np.min(np.linalg.norm(geom.b - geom.a, axis=1)))
-        width = np.linalg.norm((geom.b - geom.a)[:, 1:], axis=1)
-        other = np.maximum(COMPONENT_CORE_WIDTHS * width, own)
-        same = geom.component[:, None] == geom.component[None, :]
-        core = jnp.asarray(np.where(same, own, other[None, :]))
-
-    def influence(points):  # (M, 3) -> (M, N, 3)
-        return horseshoe_velocity(points[:, None, :], a[None], b[None], far, core)
-
-    n0 = jnp.asarray(geom.normal0)
-    aic = jnp.einsum("ijk,ik->ij", influence(cp), n0)
-    lu, piv = jax.scipy.linalg.lu_factor(aic)
     j = jnp.asarray
+    a, b, cp = j(arrays["a"]), j(arrays["b"]), j(arrays["cp"])
+    mid = 0.5 * (a + b)
+    pts = jnp.concatenate([a, b])
+    # trailing legs 1000 lattice sizes long (a constant of the derivatives)
+    far = 1.0e3 * jax.lax.stop_gradient(jnp.max(jnp.ptp(pts, axis=0)))
+    if core is None:
+        leg = b - a
+        own = 0.01 * jnp.min(jnp.sqrt(jnp.sum(leg * leg, axis=1)))
+        width = jnp.sqrt(jnp.sum(leg[:, 1:] ** 2, axis=1))
+        other = jnp.maximum(COMPONENT_CORE_WIDTHS * width, own)
+        component = jnp.asarray(component)
+        same = component[:, None] == component[None, :]
+        core4 = jnp.where(same, own**4, other[None, :] ** 4)
+    else:
+        core4 = jnp.asarray(core) ** 4
+
+    n0 = j(arrays["normal0"])
+    vx, vy, vz = horseshoe_influence(cp, a, b, far, core4)
+    aic = vx * n0[:, 0:1] + vy * n0[:, 1:2] + vz * n0[:, 2:3]
+    lu, piv = jax.scipy.linalg.lu_factor(aic)
+    w_mid = jnp.concatenate(horseshoe_influence(mid, a, b, far, core4))  # (3N, N), x y z blocks
     return VortexLattice(
-        a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(geom.span_dir),
-        hinge_axis=j(geom.hinge_axis), theta0=j(geom.theta0),
-        control_gain=j(geom.control_gain), strip=j(geom.strip),
-        center=j(geom.corners.mean(axis=1)), panel_weight=j(geom.panel_weight),
-        strip_chord=j(geom.strip_chord), strip_width=j(geom.strip_width),
-        strip_center=j(geom.strip_center), strip_normal=j(geom.strip_normal),
-        strip_cd0=j(geom.strip_cd0), strip_cd2=j(geom.strip_cd2),
-        strip_cl_max=j(geom.strip_cl_max), aic_lu=lu, aic_piv=piv,
-        w_mid=jnp.transpose(influence(mid), (0, 2, 1)).reshape(-1, a.shape[0]),
-        n_strips=geom.n_strips,
+        a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(arrays["span_dir"]),
+        hinge_axis=j(arrays["hinge_axis"]), theta0=j(arrays["theta0"]),
+        control_gain=j(arrays["control_gain"]), strip=j(strip),
+        center=j(arrays["corners"]).mean(axis=1), panel_weight=j(arrays["panel_weight"]),
+        strip_chord=j(arrays["strip_chord"]), strip_width=j(arrays["strip_width"]),
+        strip_center=j(arrays["strip_center"]), strip_normal=j(arrays["strip_normal"]),
+        strip_cd0=j(arrays["strip_cd0"]), strip_cd2=j(arrays["strip_cd2"]),
+        strip_cl_max=j(arrays["strip_cl_max"]), aic_lu=lu, aic_piv=piv,
+        w_mid=w_mid,
+        n_strips=int(n_strips),
     )
+
+
+_assemble_compiled = jax.jit(assemble_vortex_lattice, static_argnames=("n_strips",))
 
 
 def rotated_normals(vl: VortexLattice, theta):
@@ -165,7 +221,7 @@ def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho):
 
     Returns (forces (N, 3) [N], local velocity at the bound midpoints (N, 3) [m/s]).
     """
-    v_local = v_mid_onset + (vl.w_mid @ gamma).reshape(-1, 3)
+    v_local = v_mid_onset + (vl.w_mid @ gamma).reshape(3, -1).T
     return rho * gamma[:, None] * jnp.cross(v_local, vl.b - vl.a), v_local
 
 
