@@ -36,7 +36,7 @@ from _timing import print_table, timeit
 from bench_lowfi import asb_solve, rect_wing
 
 import vtol_aero
-from vtol_aero.lattice import LatticeBuilder, build_lattice_geometry, planform
+from vtol_aero.lattice import LatticeBuilder, build_lattice_geometry
 from vtol_aero.vlm import build_vortex_lattice, panel_forces, solve_circulation
 
 SPAN, CHORD, NC, NS = 10.0, 1.0, 10, 20  # 10 x 40 panels (NS per half)
@@ -68,7 +68,7 @@ def main():
 
     @jax.jit
     def rebuilt(z):  # z: span scale, chord scale, twist offset, sweep, dihedral
-        p = planform(b.params, "wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
+        p = b.planform("wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
                      sweep=z[3], dihedral=z[4])
         return lift(b.lattice(p)) / Q_S
 

@@ -118,7 +118,8 @@ def test_demo_writes_every_artefact_and_the_report_matches_the_csvs(tmp_path):
     # 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
     v = _csv(out / "verify.csv")
     assert set(v["model"]) == {"lowfi", "piml-a", "piml-b", "ann"}
-    assert len(t["verify"]) - 1 == len(v["model"]) == 4 * n_verify
+    n_models = len(BUDGETS["smoke"]["verify_models"])
+    assert len(t["verify"]) - 1 == len(v["model"]) == n_models * n_verify
     for shown, k in zip(t["verify"][1:], range(len(v["model"])), strict=True):
         assert shown[2] == v["verdict"][k]
         if v["verdict"][k] in ("holds", "fails"):

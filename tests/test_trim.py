@@ -289,6 +289,24 @@ def test_trim_sensitivity_of_the_low_fidelity_model_matches_two_trims(lowfi):
             for n, v in fd_ctl.items():
                 if n not in s.at_bounds:
                     assert s.controls[n] == pytest.approx(v, rel=2e-2, abs=1e-2), (speed, n)
+    # a geometric parameter, through the lattice rebuilt in JAX, against two trims of aircraft
+    # files changed by vtol_aero.variants and built afresh. The step is small: the tilt rotors'
+    # slipstream edges (a blend 5 % of their radius wide) cross wing panels within a centimetre
+    # of span, so the slope is local (over 1 % of span the secant is a quarter lower).
+    from vtol_aero.variants import aircraft_variant
+
+    h = 1e-4
+    s = sensitivity(lowfi, r, "surface.wing.span_scale")
+    assert s.ok, s.message
+    rp, rm = (solve_trim(TrimModel.lowfi(aircraft_variant(
+        "default", {"surface.wing.span_scale": 1 + d})), speed) for d in (h, -h))
+    assert rp.ok and rm.ok
+    fd = (rp.power_W - rm.power_W) / (2 * h)
+    assert abs(fd) > 10.0 and s.power_W == pytest.approx(fd, rel=2e-2)
+    assert s.controls["alpha_deg"] == pytest.approx((rp.inputs[1] - rm.inputs[1]) / (2 * h),
+                                                    rel=3e-2, abs=1e-3)
+    with pytest.raises(ValueError, match="no surface 'flap'"):
+        sensitivity(lowfi, r, "surface.flap.span_scale")
     # hover with the cg over the hover rotors' centre: an aft shift has no trim (the tilt
     # rotors sit ahead of the cg), so the derivative does not exist and is not invented
     s = sensitivity(lowfi, solve_trim(lowfi, 0.0), "cg_x")

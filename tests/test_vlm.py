@@ -87,9 +87,9 @@ def test_symmetric_section_gives_no_lift_at_zero_alpha():
 
 # ------------------------------------------------------------------ the lattice built in JAX
 def test_a_rebuilt_lattice_equals_the_one_built_from_the_changed_file():
-    """LatticeBuilder + planform (JAX, from the file's plan) against the lattice of the aircraft
+    """LatticeBuilder.planform (JAX, from the file's plan) against the lattice of the aircraft
     file with the same change made by vtol_aero.variants and parsed afresh: the same panels."""
-    from vtol_aero.lattice import LatticeBuilder, planform
+    from vtol_aero.lattice import LatticeBuilder
     from vtol_aero.variants import aircraft_variant
 
     b = LatticeBuilder(vtol_aero.load_aircraft("default"))
@@ -99,7 +99,7 @@ def test_a_rebuilt_lattice_equals_the_one_built_from_the_changed_file():
              ({"surface.fin.span_scale": 1.2}, ("fin", {"span_scale": 1.2}))]
     for change, (name, kw) in cases:
         want = build_lattice_geometry(aircraft_variant("default", change))
-        got = b.geometry(planform(b.params, name, **kw))
+        got = b.geometry(b.planform(name, **kw))
         for field in ("a", "b", "cp", "normal0", "theta0", "control_gain", "strip_chord",
                       "strip_width", "strip_center", "corners"):
             np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12,
@@ -111,7 +111,7 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
     section) through the rebuilt lattice, solve and loads, against central differences: a
     tapered wing with a break, dihedral, washout, NACA camber and ailerons (a tapered hinge),
     and a tail with an elevator, both deflected, in sideslip."""
-    from vtol_aero.lattice import LatticeBuilder, planform
+    from vtol_aero.lattice import LatticeBuilder
 
     d = wing_dict(span=6.0, panels_chord=4, panels_span=6, sections=[
         {"le": [0.0, 0.0, 0.0], "chord": 1.0, "twist_deg": 2.0},
@@ -132,7 +132,7 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
 
     @jax.jit
     def coeffs(z):
-        p = planform(b.params, "wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
+        p = b.planform("wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
                      sweep=z[3], dihedral=z[4])
         p["tail"] = dict(p["tail"], le=jnp.asarray(p["tail"]["le"]).at[-1, 0].add(z[5]))
         c = model.with_lattice(b.lattice(p))(op).coefficients

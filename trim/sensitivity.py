@@ -17,10 +17,13 @@ controls. Two results of the implicit function theorem on these KKT conditions f
   with ``H`` the Hessian of the Lagrangian and ``A`` the constraints' Jacobian in the controls.
   Controls at a bound stay there (a strictly active bound does not move for a small change).
 
-The parameters are those the trim NLP takes, so this works with any model (the low-fidelity one
-or a surrogate): ``mass`` [kg], ``cg_x`` and ``cg_z`` [m], ``speed`` [m/s] and
-``flight_path_angle`` [rad]. A geometric parameter (a span, a chord) is not an NLP parameter; its
-derivative needs the lattice built in JAX (not yet; see docs/optimisation.md).
+The parameters the trim NLP takes work with any model (the low-fidelity one or a surrogate):
+``mass`` [kg], ``cg_x`` and ``cg_z`` [m], ``speed`` [m/s] and ``flight_path_angle`` [rad]. With
+the low-fidelity model, a surface's geometry too: ``surface.NAME.span_scale``, ``chord_scale``,
+``twist_offset_deg``, ``sweep_deg`` and ``dihedral_deg`` (the first three as in
+:mod:`vtol_aero.variants`; the lattice is rebuilt inside the derivative,
+:class:`vtol_aero.lattice.LatticeBuilder`). A surrogate learned the aircraft it was trained on;
+its geometry is not a parameter of it.
 """
 
 from __future__ import annotations
@@ -34,12 +37,20 @@ import numpy as np
 from .model import TrimModel
 from .trim_point import G, TrimResult, trim_nlp
 
-__all__ = ["Sensitivity", "sensitivity", "SENSITIVITY_PARAMETERS"]
+__all__ = ["Sensitivity", "sensitivity", "SENSITIVITY_PARAMETERS", "GEOMETRY_PARAMETERS",
+           "geometric_parameter"]
 
 # parameter -> (index in the NLP's parameter vector, d(NLP parameter) / d(user parameter))
 SENSITIVITY_PARAMETERS = {"speed": (0, 1.0), "flight_path_angle": (1, 1.0), "mass": (2, G),
                           "cg_x": (3, -1.0), "cg_z": (4, -1.0)}
 _UNITS = {"speed": "m/s", "flight_path_angle": "rad", "mass": "kg", "cg_x": "m", "cg_z": "m"}
+# geometric parameters of the low-fidelity model: surface.NAME.<leaf> -> (LatticeBuilder.planform
+# keyword, value in the file, d(keyword) / d(parameter), unit)
+GEOMETRY_PARAMETERS = {"span_scale": ("span_scale", 1.0, 1.0, "1"),
+                       "chord_scale": ("chord_scale", 1.0, 1.0, "1"),
+                       "twist_offset_deg": ("twist_offset", 0.0, math.pi / 180, "deg"),
+                       "sweep_deg": ("sweep", 0.0, math.pi / 180, "deg"),
+                       "dihedral_deg": ("dihedral", 0.0, math.pi / 180, "deg")}
 
 
 @dataclass
@@ -68,34 +79,120 @@ class Sensitivity:
                 f"{self.unit}: {ctl}{held}")
 
 
+def _kkt_function(u, p, f, g, power_kw):
+    """A CasADi function of (u, p, lambda) giving the KKT derivatives of min f s.t. g = 0."""
+    lam = ca.MX.sym("lam", g.shape[0])
+    lag = f + ca.dot(lam, g)
+    grad_u = ca.gradient(lag, u)
+    return ca.Function(
+        "trim_kkt_derivatives", [u, p, lam],
+        [ca.jacobian(lag, p), ca.jacobian(grad_u, u), ca.jacobian(g, u),
+         ca.jacobian(grad_u, p), ca.jacobian(g, p), ca.jacobian(f, u), ca.jacobian(f, p),
+         ca.jacobian(power_kw, u), ca.jacobian(power_kw, p)])
+
+
 def _functions(nlp):
-    """CasADi functions of (u, p, lambda) for the KKT derivatives, built once per NLP."""
+    """The KKT derivative function of the NLP's own parameters, built once per NLP."""
     if nlp.sensitivity_functions is None:
+        nlp.sensitivity_functions = {}
+    if None not in nlp.sensitivity_functions:
         d = nlp.problem
-        u, p, f, g = d["x"], d["p"], d["f"], d["g"]
+        nlp.sensitivity_functions[None] = _kkt_function(d["x"], d["p"], d["f"], d["g"],
+                                                        nlp.power_kw)
+    return nlp.sensitivity_functions[None]
+
+
+def _geometric_functions(nlp, parameter: str):
+    """The derivatives with respect to a geometric parameter s that the KKT system needs, as a
+    CasADi function of (u, p, s, lambda): d L/ds, d(grad_u L)/ds, dg/ds, df/ds, d(power)/ds. The
+    model enters as y(x, s) = y(x) + (s - s0) y_s(x), with y_s = dy/ds at the file's geometry
+    (a JAX forward derivative through the rebuilt lattice): exact in value, first and mixed
+    derivatives at s0, which is all these need, and no second derivative through the lattice
+    is ever compiled."""
+    if nlp.sensitivity_functions is None:
+        nlp.sensitivity_functions = {}
+    if parameter not in nlp.sensitivity_functions:
+        u = ca.MX.sym("u", len(nlp.names))
+        p = ca.MX.sym("p", 6)  # the NLP's parameters
+        s = ca.MX.sym("s")  # the geometric one
+        ys, s0 = _geometric_slope(nlp.model, parameter)
+        f8 = nlp.model_function
+        g, power, reg = nlp.equations(lambda x8: f8(x8) + (s - s0) * ys(x8), u, p)
         lam = ca.MX.sym("lam", g.shape[0])
+        f = power + reg
         lag = f + ca.dot(lam, g)
-        grad_u = ca.gradient(lag, u)
-        nlp.sensitivity_functions = ca.Function(
-            "trim_kkt_derivatives", [u, p, lam],
-            [ca.jacobian(lag, p), ca.jacobian(grad_u, u), ca.jacobian(g, u),
-             ca.jacobian(grad_u, p), ca.jacobian(g, p), ca.jacobian(f, u), ca.jacobian(f, p),
-             ca.jacobian(nlp.power_kw, u), ca.jacobian(nlp.power_kw, p)])
-    return nlp.sensitivity_functions
+        nlp.sensitivity_functions[parameter] = ca.Function(
+            "trim_geometric_derivatives", [u, p, s, lam],
+            [ca.jacobian(lag, s), ca.jacobian(ca.gradient(lag, u), s), ca.jacobian(g, s),
+             ca.jacobian(f, s), ca.jacobian(power, s)])
+    return nlp.sensitivity_functions[parameter]
+
+
+def geometric_parameter(parameter: str):
+    """(surface, leaf) of ``surface.NAME.<leaf>`` with a leaf of GEOMETRY_PARAMETERS, else None."""
+    from vtol_aero.variants import canonical
+
+    parts = canonical(parameter).split(".")
+    if len(parts) == 3 and parts[0] == "surface" and parts[2] in GEOMETRY_PARAMETERS:
+        return parts[1], parts[2]
+    return None
+
+
+def _geometric_slope(model: TrimModel, parameter: str):
+    """(dy/ds as a CasADi function of the 8 inputs, s at the file's geometry): the low-fidelity
+    model's outputs differentiated in the geometric parameter s, through its lattice rebuilt
+    from the changed sections in JAX."""
+    import jax
+    import jax.numpy as jnp
+
+    from vtol_aero.lattice import LatticeBuilder
+    from vtol_aero.model import LowFidelityModel
+    from vtol_aero.paper import OUTPUTS, paper_function
+
+    from .bridge import jax_function
+
+    surface, leaf = geometric_parameter(parameter)
+    kw, s0, per, _ = GEOMETRY_PARAMETERS[leaf]
+    lowfi = LowFidelityModel(model.aircraft)
+    b = LatticeBuilder(model.aircraft)
+    idx = jnp.asarray([OUTPUTS.index(o) for o in model.outputs])
+
+    def y(x, s):
+        m = lowfi.with_lattice(b.lattice(b.planform(surface, **{kw: s * per})))
+        return paper_function(m)(x)[idx]
+
+    def slope(x):
+        return jax.jvp(lambda s: y(x, s), (jnp.asarray(s0, dtype=float),),
+                       (jnp.asarray(1.0),))[1]
+
+    return jax_function(slope, 8, name=f"{model.name}_{surface}_{leaf}_slope"), s0
 
 
 def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
                 bound_tol: float = 1e-4) -> Sensitivity:
     """Derivatives of the trimmed power and controls of ``result`` (from :func:`solve_trim` with
     ``model``) with respect to ``parameter``: one of ``mass``, ``cg_x``, ``cg_z``, ``speed``,
-    ``flight_path_angle``. Controls within ``bound_tol`` (a fraction of their range) of a bound
+    ``flight_path_angle``, or with the low-fidelity model ``surface.NAME.span_scale``,
+    ``chord_scale``, ``twist_offset_deg``, ``sweep_deg``, ``dihedral_deg``. Controls within ``bound_tol`` (a fraction of their range) of a bound
     are held there. Where the derivative does not exist (a trim on an edge of the feasible set)
     the result has ``status = "degenerate"``, NaN slopes and a message. Raises ValueError for a
     result without a trim or an unknown parameter."""
-    if parameter not in SENSITIVITY_PARAMETERS:
+    geo = geometric_parameter(parameter)
+    if parameter not in SENSITIVITY_PARAMETERS and geo is None:
         raise ValueError(f"sensitivity: parameter {parameter!r}; expected one of "
-                         f"{list(SENSITIVITY_PARAMETERS)} (the trim NLP's parameters). A "
-                         "geometric parameter needs the lattice built in JAX (not yet).")
+                         f"{list(SENSITIVITY_PARAMETERS)} (the trim NLP's parameters) or, with "
+                         "the low-fidelity model, surface.NAME." + "|".join(GEOMETRY_PARAMETERS)
+                         + ".")
+    if geo is not None:
+        if not (model.origin and model.origin[0] == "lowfi"):
+            raise ValueError(f"sensitivity: {parameter!r} is the aircraft's geometry; the "
+                             f"{model.name} model learned one aircraft and has no geometry to "
+                             "change. Fix: use the low-fidelity model (trim.TrimModel.lowfi), "
+                             "or mass and cg, which any model has.")
+        names = [s.name for s in model.aircraft.surfaces]
+        if geo[0] not in names:
+            raise ValueError(f"sensitivity: {parameter!r}: no surface {geo[0]!r}; the aircraft "
+                             f"has {names}.")
     if not result.ok:
         raise ValueError(f"sensitivity: the result at {result.speed:g} m/s is "
                          f"{result.status!r}; a derivative needs a trim. Fix: pass a trimmed "
@@ -104,15 +201,26 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
         raise ValueError("sensitivity: the result carries no multipliers or mass properties. "
                          "Fix: pass a result of trim.solve_trim.")
     nlp = trim_nlp(model, result.asymmetric, "limited-memory", False)
-    idx, scale = SENSITIVITY_PARAMETERS[parameter]
     x = np.asarray(result.inputs, dtype=float)
     u = np.array([(x[nlp.map[n][0]] - nlp.lo[j]) / nlp.width[j] for j, n in enumerate(nlp.names)])
     p = np.array([result.speed, math.radians(result.flight_path_angle_deg), *result.mass_props,
                   0.0])
     lam = np.asarray(result.multipliers[1], dtype=float)[: nlp.n_g]
-    lp, h, a, lup, gp, fu, fp, pu, pp = (
-        np.asarray(v.full() if hasattr(v, "full") else v, dtype=float)
-        for v in _functions(nlp)(u, p, lam))
+
+    def run(fn, *args):
+        return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float)
+                for v in fn(*args)]
+
+    lp, h, a, lup, gp, fu, fp, pu, pp = run(_functions(nlp), u, p, lam)
+    if geo is None:
+        idx, scale = SENSITIVITY_PARAMETERS[parameter]
+        unit = _UNITS[parameter]
+    else:  # the geometric parameter's columns, appended as parameter 6
+        _, value, _, unit = GEOMETRY_PARAMETERS[geo[1]]
+        cols = run(_geometric_functions(nlp, f"surface.{geo[0]}.{geo[1]}"), u, p, value, lam)
+        lp, lup, gp, fp, pp = (np.concatenate([m, c.reshape(m.shape[0], 1)], axis=1)
+                               for m, c in zip((lp, lup, gp, fp, pp), cols, strict=True))
+        idx, scale = 6, 1.0
     # free controls: not at a bound and not fixed (a zero-width range)
     free = np.array([nlp.width[j] > 0 and nlp.hi[j] > nlp.lo[j] and bound_tol < u[j]
                      < 1 - bound_tol for j in range(len(u))])
@@ -141,7 +249,7 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
     agree = abs(d_objective - through) <= 1e-4 * max(abs(d_objective), abs(through)) + 1e-9
     if not (solved and agree):
         rank = int(np.linalg.matrix_rank(a[:, free])) if nf else 0
-        return Sensitivity(parameter, _UNITS[parameter], math.nan,
+        return Sensitivity(parameter, unit, math.nan,
                            {n: math.nan for n in nlp.names}, held, math.nan,
                            status="degenerate",
                            message=f"no derivative at this trim: the free controls "
@@ -150,5 +258,5 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
                                    "trim lies on an edge or kink of the feasible set, where "
                                    "the derivative is one-sided or does not exist). Fix: use "
                                    "a one-sided difference of two trims.")
-    return Sensitivity(parameter, _UNITS[parameter], float(dpower), controls, held,
+    return Sensitivity(parameter, unit, float(dpower), controls, held,
                        float(1000.0 * d_objective))

@@ -106,7 +106,7 @@ def _task(job: dict) -> list[list[dict]]:
 def _point(job: dict) -> list[dict]:
     import vtol_aero  # noqa: F401  (float64 in fresh workers)
 
-    from .sensitivity import sensitivity
+    from .sensitivity import geometric_parameter, sensitivity
     from .trim_point import solve_trim
 
     point = job["point"]
@@ -124,6 +124,10 @@ def _point(job: dict) -> list[dict]:
             elif which is not None:
                 cg[which[1]] = float(v)
         slopes = [k for k in point if job.get("slopes") and trim_parameter(k) is not None]
+        # with the low-fidelity model, a surface's span, chord or twist too: the derivative at
+        # this variant, per unit of the swept (absolute) value
+        geometric = [k for k in point if job.get("slopes") and job["model"] == "lowfi"
+                     and geometric_parameter(k) is not None]
         for v in job["speeds"]:
             r = solve_trim(model, float(v), job["gamma"], mass=mass, cg=cg)
             extra = {}
@@ -134,6 +138,15 @@ def _point(job: dict) -> list[dict]:
                 if r.ok and name != "cg_y":
                     sens = sensitivity(model, r, name)
                     d = sens.power_W if sens.ok else math.nan
+                extra[slope_column(k)] = d
+            for k in geometric:
+                surface, leaf = geometric_parameter(k)
+                d = math.nan
+                if r.ok:
+                    sens = sensitivity(model, r, f"surface.{surface}.{leaf}")
+                    # a scale of this variant is relative: d/d(absolute scale) = d/d(rel) / v
+                    per = float(point[k]) if leaf.endswith("_scale") else 1.0
+                    d = sens.power_W / per if sens.ok else math.nan
                 extra[slope_column(k)] = d
             # power only where there is a trim; an infeasible point keeps the controls of its
             # least-violation point (the limit names what blocks it)
@@ -157,10 +170,13 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
           client=None, progress: bool = True, slopes: bool = False) -> list[dict]:
     """Trim at ``speeds`` for every combination of ``grid`` ({parameter path: values}).
 
-    ``slopes=True`` adds, for each swept mass or cg parameter, the column
-    :func:`slope_column` (``dpower_W/d(mass)``): the trimmed power's derivative at that trim by
-    the implicit function theorem (:func:`trim.sensitivity.sensitivity`), NaN where there is no
-    trim or no derivative. It costs one compilation of the model's Hessian per process.
+    ``slopes=True`` adds, for each swept mass or cg parameter (and, with the low-fidelity
+    model, each swept ``surface.NAME.span_scale``, ``chord_scale`` or ``twist_offset_deg``), the
+    column :func:`slope_column` (``dpower_W/d(mass)``): the trimmed power's derivative at that
+    trim by the implicit function theorem (:func:`trim.sensitivity.sensitivity`), NaN where
+    there is no trim or no derivative. It costs one compilation of the model's Hessian per
+    process, and a geometric slope one more compilation per grid point (about 20 s on 2 cores:
+    each point is another aircraft).
 
     ``model`` is ``"lowfi"`` or a saved model folder. By default it runs in ``workers`` local
     processes (inline when 1); pass a ``dask.distributed.Client`` to run on its cluster instead.

@@ -114,32 +114,10 @@ class TrimNLP:
         u = ca.MX.sym("u", len(self.names))
         # speed [m/s], gamma [rad], weight [N], cg offset x, z [m], elastic penalty weight
         p = ca.MX.sym("p", 6)
-        parts = [None] * 8
-        parts[0] = p[0]
-        for j, n in enumerate(self.names):
-            for i in self.map[n]:
-                parts[i] = self.lo[j] + self.width[j] * u[j]
-        x8 = ca.vertcat(*parts)
-        f = model.casadi(f"{model.name}_trim")
-        y = f(x8)
-        o = {k: y[i] for i, k in enumerate(model.outputs)}
-        ac = model.aircraft
-        r = ac.reference
-        w = p[2]
-        qs = 0.5 * ac.air.density * r.speed**2 * r.area
-        alpha = x8[1] * math.pi / 180
-        lift, drag = o["CL"] * qs, o["CD"] * qs
-        # total force in geometry axes (x aft, z up), then the moment about the cg
-        fx = -lift * ca.sin(alpha) + drag * ca.cos(alpha)
-        fz = lift * ca.cos(alpha) + drag * ca.sin(alpha)
-        m_cg = o["Cm"] * qs * r.chord + p[4] * fx - p[3] * fz  # p[3:5] = reference point - cg
-        g = [lift / w - ca.cos(p[1]), drag / w + ca.sin(p[1]), m_cg / (w * r.chord)]
-        if asymmetric:  # side force, rolling and yawing moments, as fractions of the weight
-            g += [o[k] * qs / w for k in ("CY", "Cl", "Cn") if k in o]
-        power = o["power"] / 1000.0
+        # the model as a CasADi function (kept: trim.sensitivity builds on the same one)
+        self.model_function = model.casadi(f"{model.name}_trim")
+        g, power, reg = self.equations(self.model_function, u, p)
         self.power_kw = power  # the objective without its regularisation (trim.sensitivity)
-        reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
-        g = ca.vertcat(*g)
         self.n_g = g.shape[0]
         x_all, f = u, power + reg
         if elastic:
@@ -159,6 +137,36 @@ class TrimNLP:
         # trim.sensitivity's KKT derivative functions, built on first use
         self.sensitivity_functions = None
         self.get_solver(False, None)  # build the cold solver now, with the NLP
+
+    def equations(self, f, u, p):
+        """The trim equations ``g`` (fractions of the weight; pitch of W c), the power [kW] and
+        the objective's regularisation, as CasADi expressions of the scaled controls ``u``, the
+        NLP parameters ``p`` and ``f`` (the model: the 8 inputs -> its outputs, a CasADi
+        function or any callable of a CasADi vector)."""
+        model = self.model
+        parts = [None] * 8
+        parts[0] = p[0]
+        for j, n in enumerate(self.names):
+            for i in self.map[n]:
+                parts[i] = self.lo[j] + self.width[j] * u[j]
+        x8 = ca.vertcat(*parts)
+        y = f(x8)
+        o = {k: y[i] for i, k in enumerate(model.outputs)}
+        ac = model.aircraft
+        r = ac.reference
+        w = p[2]
+        qs = 0.5 * ac.air.density * r.speed**2 * r.area
+        alpha = x8[1] * math.pi / 180
+        lift, drag = o["CL"] * qs, o["CD"] * qs
+        # total force in geometry axes (x aft, z up), then the moment about the cg
+        fx = -lift * ca.sin(alpha) + drag * ca.cos(alpha)
+        fz = lift * ca.cos(alpha) + drag * ca.sin(alpha)
+        m_cg = o["Cm"] * qs * r.chord + p[4] * fx - p[3] * fz  # p[3:5] = reference point - cg
+        g = [lift / w - ca.cos(p[1]), drag / w + ca.sin(p[1]), m_cg / (w * r.chord)]
+        if self.asym:  # side force, rolling and yawing moments, as fractions of the weight
+            g += [o[k] * qs / w for k in ("CY", "Cl", "Cn") if k in o]
+        reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
+        return ca.vertcat(*g), o["power"] / 1000.0, reg
 
     def get_solver(self, warm: bool, max_iter: int | None):
         """IPOPT on this NLP: cold, or warm-started from a neighbour's primal and dual solution,

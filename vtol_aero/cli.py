@@ -612,7 +612,8 @@ def cmd_sweep(args) -> int:
                           for r in rows], indent=2))
     elif not args.quiet:
         wid = {k: max(len(k), 9) + 2 for k in grid}
-        slope_cols = [slope_column(k) for k in grid if args.slopes and trim_parameter(k)]
+        slope_cols = [slope_column(k) for k in grid if args.slopes and any(
+            slope_column(k) in r for r in rows)]
         print("".join(f"{k:>{wid[k]}s}" for k in grid) + f"{'V m/s':>7s} {'status':>12s} "
               f"{'power W':>9s}" + "".join(f"{c:>{len(c) + 2}s}" for c in slope_cols)
               + "  limit")
@@ -978,9 +979,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local processes: 'auto' (one per core when the sweep is large enough "
                         "to repay their start-up) or a number")
     p.add_argument("--slopes", action="store_true",
-                   help="also give d(trimmed power)/d(parameter) for mass and cg parameters, by "
-                        "the implicit function theorem at each trim (compiles the model's "
-                        "Hessian once per process)")
+                   help="also give d(trimmed power)/d(parameter) for mass and cg parameters "
+                        "(and, with --model lowfi, a surface's span_scale, chord_scale or "
+                        "twist_offset_deg), by the implicit function theorem at each trim "
+                        "(compiles the model's Hessian once per process; a geometric slope "
+                        "one more compilation per grid point)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on this Dask scheduler (tcp://HOST:PORT) instead of local "
                         "processes; needs the dask extra")

@@ -45,14 +45,15 @@ BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
              "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
              "verify_speeds": "0,5,10,15,20,25,30,35,40,45", "refine_budget": 60,
-             "refine_rounds": 8},
+             "refine_rounds": 8, "verify_models": ("lowfi", "piml-a", "piml-b", "ann")},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
               "speeds": "0:45:5", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
               "verify_speeds": "0,15,35", "refine_budget": 12,
-              "refine_rounds": 4},
+              "refine_rounds": 4, "verify_models": ("lowfi", "piml-a", "piml-b", "ann")},
     "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
               "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
-              "verify_speeds": "35", "refine_budget": 2, "refine_rounds": 1},
+              "verify_speeds": "35", "refine_budget": 2, "refine_rounds": 1,
+              "verify_models": ("lowfi", "piml-a")},
 }
 MODES = tuple(BUDGETS)
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
@@ -94,10 +95,11 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
     for name, model in (("lowfi", "lowfi"), ("piml-a", str(m / "piml-a"))):
         steps.append(Step(f"trim {name}", ["trim", "--model", model, "--speed", TRIM_SPEEDS,
                                            "--out", str(out / f"trim_{name}.csv")]))
-    steps.append(Step("verify", ["verify", "--model", "lowfi", "--model", str(m / "piml-a"),
-                                 "--model", str(m / "piml-b"), "--model", str(m / "ann"),
-                                 "--speed", b["verify_speeds"], "--out", str(out / "verify.csv"),
-                                 "-o", str(out / "verify.png"), "--quiet"]))
+    verified = [a for k in b["verify_models"] for a in ("--model", k if k == "lowfi"
+                                                         else str(m / k))]
+    steps.append(Step("verify", ["verify", *verified, "--speed", b["verify_speeds"],
+                                 "--out", str(out / "verify.csv"), "-o", str(out / "verify.png"),
+                                 "--quiet"]))
     steps.append(Step("refine", ["refine", "--model", str(m / "piml-a"), "--data", "trim",
                                  "--speed", b["verify_speeds"], "--budget",
                                  str(b["refine_budget"]), "--max-rounds",
@@ -407,7 +409,7 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "rotors at 4000 RPM or more, as in the paper's data); the low-fidelity model may stop "
          "them. A point without a trim says which limit blocks it."),
         ("Do the trims hold on the reference model?", ("verify",), verify_,
-         "Each model's least-power trims at "
+         f"The least-power trims of {', '.join(b['verify_models'])} at "
          f"{b['verify_speeds']} m/s, re-evaluated on the reference model (the source of the "
          "data) at the same state: the lift, drag and pitching-moment residuals as fractions of "
          "the weight (pitch: of W c), and the power the model predicted against the reference "

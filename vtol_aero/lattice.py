@@ -15,8 +15,8 @@ import numpy as np
 from .aircraft import Aircraft, Surface
 from .airfoils import naca4_camber
 
-__all__ = ["LatticeGeometry", "LatticeBuilder", "build_lattice_geometry", "planform",
-           "naca4_camber", "section_fractions"]
+__all__ = ["LatticeGeometry", "LatticeBuilder", "build_lattice_geometry", "naca4_camber",
+           "section_fractions"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,13 +300,13 @@ class LatticeBuilder:
     "chord": (n_sec,) [m], "twist": (n_sec,) [rad]}}``; :meth:`arrays` maps any such pytree to
     the lattice's arrays, and :meth:`lattice` to a factorised
     :class:`vtol_aero.vlm.VortexLattice`. Both can be jitted and differentiated, so a geometry
-    change is a compiled rebuild and its derivatives come from JAX (:func:`planform` maps span,
+    change is a compiled rebuild and its derivatives come from JAX (:meth:`planform` maps span,
     chord, sweep, dihedral and twist changes onto the sections). What stays fixed is the
     topology: panel counts, spacing, and which strip edges sit on sections and control ends (a
     change that moves a section past a strip edge keeps the edge assignment of the file).
 
     >>> b = LatticeBuilder(load_aircraft("default"))                    # doctest: +SKIP
-    >>> vl = jax.jit(b.lattice)(planform(b.params, "wing", span_scale=1.1))  # doctest: +SKIP
+    >>> vl = jax.jit(b.lattice)(b.planform("wing", span_scale=1.1))    # doctest: +SKIP
     """
 
     def __init__(self, aircraft: Aircraft):
@@ -361,37 +361,40 @@ class LatticeBuilder:
             component=self.component, surface_names=tuple(s.name for s in self.aircraft.surfaces),
             control_names=self.aircraft.control_names)
 
+    def planform(self, surface: str, params=None, span_scale=1.0, chord_scale=1.0,
+                 twist_offset=0.0, sweep=0.0, dihedral=0.0) -> dict:
+        """``params`` (default: the file's) with one surface changed, in pure JAX, so each
+        change is differentiable. ``span_scale``, ``chord_scale`` and ``twist_offset`` [rad] are
+        those of :mod:`vtol_aero.variants` (``surface.NAME.span_scale`` stretches y, about
+        y = 0 when mirrored, else about the root; z for a fin; chords and x positions stay);
+        ``sweep`` and ``dihedral`` [rad] move each section's leading edge back and up by their
+        tangent times its distance from the root section in the y-z plane."""
+        params = self.params if params is None else params
+        if surface not in params:
+            raise KeyError(f"planform: no surface {surface!r}; the lattice has "
+                           f"{sorted(params)}.")
+        plan = next(pl for pl in self.plans if pl.name == surface)
+        p = {k: dict(v) for k, v in params.items()}
+        d = p[surface]
+        le = jnp.asarray(d["le"], dtype=float)
+        file_le = np.asarray(self.params[surface]["le"])
+        axis = 1 if np.ptp(file_le[:, 1]) > 1e-12 else 2
+        origin = 0.0 if (axis == 1 and plan.mirror) else le[0, axis]
+        le = le.at[:, axis].set(origin + (le[:, axis] - origin) * span_scale)
+        r2 = jnp.sum((le - le[0])[:, 1:] ** 2, axis=1)
+        r = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # finite at the root
+        le = le + jnp.stack([jnp.tan(sweep) * r, jnp.zeros_like(r), jnp.tan(dihedral) * r],
+                            axis=1)
+        d.update(le=le, chord=jnp.asarray(d["chord"], dtype=float) * chord_scale,
+                 twist=jnp.asarray(d["twist"], dtype=float) + twist_offset)
+        return p
+
     def lattice(self, params=None, core=None):
         """The factorised :class:`vtol_aero.vlm.VortexLattice` at ``params``. Pure JAX."""
         from .vlm import assemble_vortex_lattice
 
         return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
                                        self.n_strips, core=core)
-
-
-def planform(params, surface: str, span_scale=1.0, chord_scale=1.0, twist_offset=0.0,
-             sweep=0.0, dihedral=0.0):
-    """``params`` of :class:`LatticeBuilder` with one surface changed (pure JAX, so each change
-    is differentiable): its span stretched by ``span_scale`` about its root section (chords and x
-    positions kept, as ``surface.NAME.span_scale`` in :mod:`vtol_aero.variants`, except that a
-    mirrored wing is stretched about its root, not about y = 0), chords times ``chord_scale``,
-    ``twist_offset`` [rad] added to every section, the leading edge swept back by ``sweep``
-    [rad] and lifted by ``dihedral`` [rad], each about the root section, in proportion to the
-    distance from the root in the y-z plane."""
-    if surface not in params:
-        raise KeyError(f"planform: no surface {surface!r}; the lattice has {sorted(params)}.")
-    p = {k: dict(v) for k, v in params.items()}
-    s = p[surface]
-    le = jnp.asarray(s["le"], dtype=float)
-    root = le[0]
-    rel = le - root
-    le = root + rel * jnp.array([1.0, span_scale, span_scale])
-    r2 = jnp.sum((le - root)[:, 1:] ** 2, axis=1)
-    r = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # finite gradient at root
-    le = le + jnp.stack([jnp.tan(sweep) * r, jnp.zeros_like(r), jnp.tan(dihedral) * r], axis=1)
-    s.update(le=le, chord=jnp.asarray(s["chord"]) * chord_scale,
-             twist=jnp.asarray(s["twist"]) + twist_offset)
-    return p
 
 
 def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:

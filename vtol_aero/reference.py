@@ -471,20 +471,32 @@ def _ref_batch(model: ReferenceModel, op: OperatingPoint):
     return jax.vmap(model)(op)
 
 
+_RUNS: dict = {}  # (aircraft file, its sha256) -> compiled batch evaluator
+
+
 def reference_paper_function(aircraft="default"):
     """Batch evaluator on the paper's 8 inputs: ``f(x (m, 8)) -> (outputs (m, 7), BEMT residual
     (m,), decambering residual (m,))`` with outputs ``CL CD CY Cl Cm Cn`` on q_ref and power [W]."""
     from .paper import paper_operating_point
 
     model = ReferenceModel(aircraft)
+    ac = model.lowfi.aircraft
+    # one compiled evaluator per aircraft file and process: an oracle or a generator made again
+    # (each 'verify' and 'refine' of a session) does not pay the ~20 s compilation again
+    key = (ac.source, ac.sha256) if ac.sha256 else None
+    run = _RUNS.get(key) if key else None
+    if run is None:
 
-    @jax.jit
-    def run(x):
-        def one(xi):
-            loads, diag = model(paper_operating_point(model.lowfi, xi))
-            y = jnp.concatenate([loads.coefficients_ref, loads.power[None]])
-            return y, jnp.max(diag.bemt_residual), diag.decamber_residual
-        return jax.vmap(one)(x)
+        @jax.jit
+        def run(x):
+            def one(xi):
+                loads, diag = model(paper_operating_point(model.lowfi, xi))
+                y = jnp.concatenate([loads.coefficients_ref, loads.power[None]])
+                return y, jnp.max(diag.bemt_residual), diag.decamber_residual
+            return jax.vmap(one)(x)
+
+        if key:
+            _RUNS[key] = run
 
     def f(x):
         y, b, d = run(jnp.asarray(x, dtype=float))
