@@ -114,10 +114,10 @@ def test_demo_writes_every_artefact_and_the_report_matches_the_csvs(tmp_path):
         # so the wing-borne range starts no lower than the free one
         if row[3] != "closed":
             assert row[1] != "closed" and _num(row[3]) >= _num(row[1]) - 1e-9
-    # verification: every model's trims on the reference model, as in verify.csv; a verdict of
-    # 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
+    # verification: the verified models' trims on the reference model, as in verify.csv; a
+    # verdict of 'holds' means every residual within 0.02 and power within 5 % (recomputed here)
     v = _csv(out / "verify.csv")
-    assert set(v["model"]) == {"lowfi", "piml-a", "piml-b", "ann"}
+    assert set(v["model"]) == set(BUDGETS["smoke"]["verify_models"])
     n_models = len(BUDGETS["smoke"]["verify_models"])
     assert len(t["verify"]) - 1 == len(v["model"]) == n_models * n_verify
     for shown, k in zip(t["verify"][1:], range(len(v["model"])), strict=True):

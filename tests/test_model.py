@@ -62,8 +62,9 @@ def test_gradients_of_every_output_match_finite_differences(default_model, where
 def test_latin_hypercube_envelope_is_finite(default_model):
     f = paper_function(default_model)
     x = LO + qmc.LatinHypercube(d=8, seed=2023).random(1000) * (HI - LO)
-    value_jac = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))
-    y, jac = value_jac(jnp.asarray(x))
+    # value and Jacobian from one forward pass per point (the value rides along as aux)
+    value_jac = jax.jit(jax.vmap(jax.jacfwd(lambda z: (f(z), f(z)), has_aux=True)))
+    jac, y = value_jac(jnp.asarray(x))
     assert np.all(np.isfinite(y)) and np.all(np.isfinite(jac))
     # every BEMT solve converged (normalised residual; see RotorSolution.residual)
     res = jax.jit(jax.vmap(lambda z: default_model.propeller(

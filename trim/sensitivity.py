@@ -173,10 +173,11 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
     """Derivatives of the trimmed power and controls of ``result`` (from :func:`solve_trim` with
     ``model``) with respect to ``parameter``: one of ``mass``, ``cg_x``, ``cg_z``, ``speed``,
     ``flight_path_angle``, or with the low-fidelity model ``surface.NAME.span_scale``,
-    ``chord_scale``, ``twist_offset_deg``, ``sweep_deg``, ``dihedral_deg``. Controls within ``bound_tol`` (a fraction of their range) of a bound
-    are held there. Where the derivative does not exist (a trim on an edge of the feasible set)
-    the result has ``status = "degenerate"``, NaN slopes and a message. Raises ValueError for a
-    result without a trim or an unknown parameter."""
+    ``chord_scale``, ``twist_offset_deg``, ``sweep_deg``, ``dihedral_deg``. Controls within
+    ``bound_tol`` (a fraction of their range) of a bound are held there. Where the derivative
+    does not exist (a trim on an edge of the feasible set) the result has ``status =
+    "degenerate"``, NaN slopes and a message. Raises ValueError for a result without a trim or
+    an unknown parameter."""
     geo = geometric_parameter(parameter)
     if parameter not in SENSITIVITY_PARAMETERS and geo is None:
         raise ValueError(f"sensitivity: parameter {parameter!r}; expected one of "
