@@ -29,3 +29,18 @@ def print_table(rows, time_width=12, rule_extra=40):
     print("-" * (w + rule_extra))
     for name, t, note in rows:
         print(f"{name:{w}s}  {t:>{time_width}s}  {note}")
+
+
+def print_report(title: str, rows, time_width=12, rule_extra=40):
+    """A benchmark's heading (vtol-aero's version, the machine, JAX's version), then its table."""
+    import os
+    import platform
+
+    import jax
+
+    import vtol_aero
+
+    cpu = platform.processor() or platform.machine()
+    print(f"\nvtol-aero {vtol_aero.__version__} {title} - {cpu}, {os.cpu_count()} CPUs, "
+          f"jax {jax.__version__}\n")
+    print_table(rows, time_width, rule_extra)

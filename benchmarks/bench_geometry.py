@@ -25,17 +25,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import tempfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import print_table, timeit
+from _timing import print_report, timeit
 from bench_lowfi import asb_solve, rect_wing
 
-import vtol_aero
 from vtol_aero.lattice import LatticeBuilder, build_lattice_geometry
 from vtol_aero.vlm import build_vortex_lattice, panel_forces, solve_circulation
 
@@ -150,10 +148,7 @@ def main():
             notes.append(f"AVL CL: {cl_avl:.5f}")
         except ImportError:
             rows.append(("AVL (optvl)", "not installed", "pip install optvl"))
-    cpu = platform.processor() or platform.machine()
-    print(f"\nvtol-aero {vtol_aero.__version__} geometry-change benchmark - {cpu}, "
-          f"{os.cpu_count()} CPUs, jax {jax.__version__}\n")
-    print_table(rows, 12, 40)
+    print_report("geometry-change benchmark", rows)
     print("\n" + "; ".join(notes))
 
 

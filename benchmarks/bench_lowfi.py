@@ -14,13 +14,11 @@ compilation, on whatever CPU runs this.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
-from _timing import print_table, timeit
+from _timing import print_report, timeit
 
 import vtol_aero
 from vtol_aero.lattice import build_lattice_geometry
@@ -153,10 +151,7 @@ def main():
         except ImportError:
             rows.append(("AeroSandbox", "not installed", "pip install aerosandbox==4.2.10"))
 
-    cpu = platform.processor() or platform.machine()
-    print(f"\nvtol-aero {vtol_aero.__version__} low-fidelity benchmark - {cpu}, "
-          f"{os.cpu_count()} CPUs, jax {jax.__version__}\n")
-    print_table(rows, 12, 40)
+    print_report("low-fidelity benchmark", rows)
 
 
 if __name__ == "__main__":

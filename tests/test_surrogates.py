@@ -135,13 +135,15 @@ def test_cli_train_and_evaluate_model(tmp_path, capsys):
     out = tmp_path / "m"
     assert main(["train", "--model", "piml-b", "--data", "paper", "--out", str(out / "piml-b"),
                  "--steps", "5", "--width", "8", "--depth", "1", "--quiet"]) == 0
-    assert main(["train", "--model", "ann", "--data", "paper", "--out", str(out / "ann"),
-                 "--steps", "50", "--quiet"]) == 0
+    # a second model folder without training (the physics alone): the table takes any mix
+    assert main(["train", "--model", "lowfi", "--data", "paper", "--out", str(out / "phys"),
+                 "--quiet"]) == 0
     capsys.readouterr()
-    assert main(["evaluate-model", str(out / "piml-b"), str(out / "ann"), "--data", "paper",
+    assert main(["evaluate-model", str(out / "piml-b"), str(out / "phys"), "--data", "paper",
                  "-o", str(tmp_path / "ev"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert set(doc["rmse"]) == {"lowfi", "piml-b", "ann"}
+    assert set(doc["rmse"]) == {"lowfi", "piml-b", "phys"}
+    assert doc["rmse"]["phys"] == pytest.approx(doc["rmse"]["lowfi"], rel=1e-9)
     for f in ("rmse.csv", "rmse.png", "scatter.png", "convergence.png",
               "piml-b_induced_corrections.png"):
         assert (tmp_path / "ev" / f).is_file()

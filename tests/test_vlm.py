@@ -130,7 +130,6 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
     op = model.operating_point(speed=20.0, alpha_deg=3.0, beta_deg=2.0,
                                deflect_deg={"aileron": 2.0, "elevator": -3.0})
 
-    @jax.jit
     def coeffs(z):
         p = b.planform("wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
                      sweep=z[3], dihedral=z[4])
@@ -138,10 +137,16 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
         c = model.with_lattice(b.lattice(p))(op).coefficients
         return c[jnp.array([0, 3, 4])]  # CL, Cl, Cm
 
+    # one compiled program gives the Jacobian and (as aux) the value the differences need
+    value_jac = jax.jit(jax.jacfwd(lambda z: (coeffs(z), coeffs(z)), has_aux=True))
+
+    def value(z):
+        return np.asarray(value_jac(z)[1])
+
     z0 = jnp.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-    jac = np.asarray(jax.jit(jax.jacfwd(coeffs))(z0))
+    jac = np.asarray(value_jac(z0)[0])
     h = 1e-5
-    fd = np.stack([(np.asarray(coeffs(z0.at[k].add(h))) - np.asarray(coeffs(z0.at[k].add(-h))))
-                   / (2 * h) for k in range(6)], axis=1)
+    fd = np.stack([(value(z0.at[k].add(h)) - value(z0.at[k].add(-h))) / (2 * h)
+                   for k in range(6)], axis=1)
     assert np.all(np.abs(fd).max(axis=0) > 1e-4)  # every parameter moves something
     np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)

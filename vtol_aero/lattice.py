@@ -106,10 +106,6 @@ def section_fractions(le: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)]) / np.sum(seg)
 
 
-def _section_t(surface: Surface) -> np.ndarray:
-    return section_fractions([s.le for s in surface.sections])
-
-
 def _snapped(t: np.ndarray, targets) -> np.ndarray:
     """Node fractions ``t`` with the nearest inner node moved onto each target in (0, 1); a target
     whose nearest node is taken already, or would leave a strip of no width, is skipped."""

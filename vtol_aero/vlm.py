@@ -42,17 +42,10 @@ def segment_velocity(p, x1, x2, core):
     (Leishman, *Principles of Helicopter Aerodynamics*, 2006, sec. 10.6). Shapes broadcast over
     leading axes; the last axis has size 3.
     """
-    r1 = p - x1
-    r2 = p - x2
-    r0 = x2 - x1
-    cr = jnp.cross(r1, r2)
-    cr2 = jnp.sum(cr * cr, axis=-1)
-    r0_2 = jnp.sum(r0 * r0, axis=-1)
-    n1 = jnp.sqrt(jnp.sum(r1 * r1, axis=-1) + 1e-30)
-    n2 = jnp.sqrt(jnp.sum(r2 * r2, axis=-1) + 1e-30)
-    proj = jnp.sum(r0 * (r1 / n1[..., None] - r2 / n2[..., None]), axis=-1)
-    k = proj / (4.0 * jnp.pi * jnp.sqrt(cr2**2 + core**4 * r0_2**2))
-    return cr * k[..., None]
+    def split(v):
+        return tuple(v[..., k] for k in range(3))
+
+    return jnp.stack(_segment_components(split(p), split(x1), split(x2), core**4), axis=-1)
 
 
 def horseshoe_velocity(p, a, b, far, core):
