@@ -52,6 +52,13 @@ def pytest_unconfigure(config):
     if own and not hasattr(config, "workerinput"):  # the controller, not an xdist worker
         shutil.rmtree(own, ignore_errors=True)
 
+def pytest_collection_modifyitems(config, items):
+    """The slow tier first, each in its collected order: the xdist workers start on the long
+    tests and share out the short ones at the end, instead of one worker finishing a long test
+    alone while the other idles (longest first is the classic rule for the shortest makespan)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 import vtol_aero  # noqa: E402
 
 

@@ -107,7 +107,7 @@ def test_ipopt_solves_through_the_bridge_and_survives_garbage_collection(hessian
     assert registry_size() > n0  # the bridge kept its callbacks
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # its compiled NLPs serve every test of this process
 def lowfi():
     return TrimModel.lowfi()
 
