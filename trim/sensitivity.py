@@ -93,8 +93,6 @@ def _kkt_function(u, p, f, g, power_kw):
 
 def _functions(nlp):
     """The KKT derivative function of the NLP's own parameters, built once per NLP."""
-    if nlp.sensitivity_functions is None:
-        nlp.sensitivity_functions = {}
     if None not in nlp.sensitivity_functions:
         d = nlp.problem
         nlp.sensitivity_functions[None] = _kkt_function(d["x"], d["p"], d["f"], d["g"],
@@ -109,8 +107,6 @@ def _geometric_functions(nlp, parameter: str):
     (a JAX forward derivative through the rebuilt lattice): exact in value, first and mixed
     derivatives at s0, which is all these need, and no second derivative through the lattice
     is ever compiled."""
-    if nlp.sensitivity_functions is None:
-        nlp.sensitivity_functions = {}
     if parameter not in nlp.sensitivity_functions:
         u = ca.MX.sym("u", len(nlp.names))
         p = ca.MX.sym("p", 6)  # the NLP's parameters

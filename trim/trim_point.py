@@ -134,8 +134,9 @@ class TrimNLP:
                 "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9, "error_on_fail": False}
         self.problem, self._opts = nlp, opts  # CasADi NLP dict (trim.sensitivity reads it)
         self._solvers: dict = {}
-        # trim.sensitivity's KKT derivative functions, built on first use
-        self.sensitivity_functions = None
+        # trim.sensitivity's KKT derivative functions, built on first use: key None for the
+        # NLP's own parameters, a geometric parameter's path for its columns
+        self.sensitivity_functions: dict = {}
         self.get_solver(False, None)  # build the cold solver now, with the NLP
 
     def equations(self, f, u, p):

@@ -117,7 +117,7 @@ class Comparison:
         return paths
 
 
-def _load(name, m, aircraft):
+def _load(m, aircraft):
     """(model, history) from a model object or a folder written by ``vtol-aero train``."""
     if not isinstance(m, (str, Path)):
         return m, None
@@ -144,7 +144,7 @@ def compare(models: Mapping, dataset: Dataset, split: str = "validation",
                         "'all', or a dataset with a split column.")
     if not models and not baseline:
         raise InputError("compare: no models given. Fix: give at least one model.")
-    loaded = {name: _load(name, m, aircraft) for name, m in models.items()}
+    loaded = {name: _load(m, aircraft) for name, m in models.items()}
     outputs = output_names(next(iter(loaded.values()))[0]) if loaded else dataset.output_names
     for name, (m, _) in loaded.items():
         if output_names(m) != outputs:

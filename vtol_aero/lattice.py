@@ -306,6 +306,9 @@ class LatticeBuilder:
     """
 
     def __init__(self, aircraft: Aircraft):
+        if not aircraft.surfaces:
+            raise ValueError(f"LatticeBuilder: aircraft '{aircraft.name}' has no surfaces, so "
+                             "no lattice. Fix: add a [[surface]] to its file.")
         comps = list(dict.fromkeys(s.component or s.name for s in aircraft.surfaces))
         self.aircraft = aircraft
         self.plans = tuple(_surface_plan(aircraft, i, comps) for i in range(len(aircraft.surfaces)))
@@ -316,14 +319,12 @@ class LatticeBuilder:
         halves = [(p, m) for p in self.plans for m in ((False, True) if p.mirror else (False,))]
         self._halves = tuple(halves)
         self.strip = np.repeat(np.arange(sum(p.n_span for p, _ in halves)),
-                               np.concatenate([np.full(p.n_span, p.n_chord) for p, _ in halves])
-                               ).astype(np.int32) if halves else np.zeros(0, np.int32)
+                               [p.n_chord for p, _ in halves for _ in range(p.n_span)]
+                               ).astype(np.int32)
         self.component = np.concatenate(
-            [np.full(p.n_span * p.n_chord, p.component) for p, _ in halves]).astype(np.int32) \
-            if halves else np.zeros(0, np.int32)
+            [np.full(p.n_span * p.n_chord, p.component) for p, _ in halves]).astype(np.int32)
         self.strip_surface = np.concatenate(
-            [np.full(p.n_span, p.index) for p, _ in halves]).astype(np.int32) \
-            if halves else np.zeros(0, np.int32)
+            [np.full(p.n_span, p.index) for p, _ in halves]).astype(np.int32)
 
     @property
     def n_strips(self) -> int:
