@@ -63,6 +63,22 @@ def test_bridged_ann_matches_native_casadi_values_jacobian_hessian():
     np.testing.assert_allclose(bridged(p)[1].full(), fd, rtol=1e-6, atol=1e-8)
 
 
+def test_speculating_bridge_serves_the_jacobian_from_its_value_call():
+    # the value and Jacobian of a speculating bridge equal the plain bridge's (and native
+    # CasADi's, above); asking for the Jacobian at the point just evaluated computes nothing
+    params = _mlp_params(3)
+    plain = jax_function(_mlp_jax(params), 3)
+    spec = jax_function(_mlp_jax(params), 3, speculate=True)
+    x = ca.MX.sym("x", 3)
+    fs = [ca.Function(f"v{i}", [x], [f(x)]) for i, f in enumerate((plain, spec))]
+    js = [ca.Function(f"j{i}", [x], [ca.jacobian(f(x), x)]) for i, f in enumerate((plain, spec))]
+    p = [0.2, 0.9, -0.4]
+    np.testing.assert_array_equal(fs[0](p).full(), fs[1](p).full())
+    np.testing.assert_array_equal(js[0](p).full(), js[1](p).full())
+    assert spec.usage()["evaluations"] == {"value": 0, "jacobian": 1, "hessian": 0}
+    assert plain.usage()["evaluations"] == {"value": 1, "jacobian": 1, "hessian": 0}
+
+
 def test_bridge_is_float64_and_refuses_float32_outputs():
     f = jax_function(lambda x: jnp.stack([x[0] * (1 + 1e-12)]), 1)
     assert f(1.0).full().dtype == np.float64 and float(f(1.0)) - 1.0 == pytest.approx(1e-12)
@@ -156,6 +172,25 @@ def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
     assert not res.feasible[1, 2] and "thrust" in res.limit[1, 2]  # rotors up at 45 m/s
     for _tilt, lo, hi in res.speed_range():
         assert math.isnan(lo) or lo <= hi
+
+
+def test_corridor_continuation_finds_the_cells_that_every_cold_start_finds(lowfi):
+    # the reference is each cell solved alone from every cold guess (no continuation); the
+    # corridor's rows continue from cell to cell and from the row below, and walk back from the
+    # feasible side: it must call the same cells feasible, at no more power. Wing-borne, so the
+    # rows open with cells that stall (continued from each other's least-violation points), the
+    # first trim of a row is found from a least-violation point and walked back from, and the
+    # rotors-up row has no trim at any speed
+    speeds, tilts = [4.0, 8.0, 12.0, 20.0, 30.0, 45.0], [0.0, 40.0, 90.0]
+    res = corridor(lowfi, speeds, tilts, hover_rotors=False, progress=False)
+    for i, t in enumerate(tilts):
+        for j, v in enumerate(speeds):
+            alone = solve_trim(lowfi, v, fixed={"tilt_deg": t, "rpm_hover": 0.0}, elastic=True,
+                               max_iter=100)
+            assert res.feasible[i, j] == alone.ok, (t, v, alone.message)
+            if alone.ok:
+                assert res.power_W[i, j] <= alone.power_W * (1 + 1e-4), (t, v)
+    assert 4 <= res.feasible.sum() < res.feasible.size  # both kinds of cell are exercised
 
 
 @pytest.mark.slow  # the fast tier keeps a cheaper check of the same module

@@ -76,12 +76,14 @@ class ParamBox:
 class _Kernels:
     """The jitted JAX functions and the sparsity patterns shared by the three levels."""
 
-    def __init__(self, f, n_in: int, batch: int, params: ParamBox | None = None):
+    def __init__(self, f, n_in: int, batch: int, params: ParamBox | None = None,
+                 speculate: bool = False, value_kernel=None):
         if not jax.config.jax_enable_x64:
             raise RuntimeError("trim.bridge: JAX is in float32 mode. Fix: import vtol_aero first, "
                                "or set jax.config.update('jax_enable_x64', True).")
         self.n, self.N = int(n_in), int(batch)
         self.box = params if params is not None else ParamBox(())
+        self.speculate = bool(speculate)
         fp = f if params is not None else (lambda x, _p: f(x))
         probe = jax.eval_shape(fp, jax.ShapeDtypeStruct((self.n,), jnp.float64), self.box.value)
         if probe.ndim != 1:
@@ -92,7 +94,9 @@ class _Kernels:
                             "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
         self.m = int(probe.shape[0])
         n, m, N = self.n, self.m, self.N
-        self.f = jax.jit(jax.vmap(fp, in_axes=(0, None)))
+        # level 0: jit(vmap(f)) over (points, params); a caller's own (the same function, already
+        # jitted) shares its compiled programs
+        self.f = value_kernel or jax.jit(jax.vmap(fp, in_axes=(0, None)))
 
         def with_value(x, p):
             y = fp(x, p)
@@ -108,10 +112,12 @@ class _Kernels:
         self.calls = [0, 0, 0]
         self.computed = [0, 0, 0]
         self.seconds = [0.0, 0.0, 0.0]
-        # compile value and Jacobian now (once), not inside the first solve; the Hessian
-        # compiles on first use, as limited-memory IPOPT never asks for it
-        zeros = jnp.zeros((N, n))
-        jax.block_until_ready(self.f(zeros, self.box.value))
+        # compile value and Jacobian now (once), not inside the first solve (a speculating bridge
+        # never evaluates the value alone); the Hessian compiles on first use, as
+        # limited-memory IPOPT never asks for it
+        zeros = np.zeros((N, n))
+        if not self.speculate:
+            jax.block_until_ready(self.f(zeros, self.box.value))
         jax.block_until_ready(self.jac(zeros, self.box.value))
         self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None)))  # (N,m,n,n)
         # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
@@ -141,15 +147,18 @@ class _Kernels:
     def value(self, x):
         key = self._key(x)
         if self._last_f[0] != key:
-            self.computed[0] += 1
-            self._last_f = (key, np.asarray(self.f(jnp.asarray(x), self.box.value)))
+            if self.speculate:  # the Jacobian with the value: IPOPT asks for it next
+                self.jacobian(x)
+            else:
+                self.computed[0] += 1
+                self._last_f = (key, np.asarray(self.f(x, self.box.value)))
         return self._last_f[1]
 
     def jacobian(self, x):
         key = self._key(x)
         if self._last_j[0] != key:
             self.computed[1] += 1
-            J, y = self.jac(jnp.asarray(x), self.box.value)
+            J, y = self.jac(x, self.box.value)
             self._last_j = (key, np.asarray(J))
             self._last_f = (key, np.asarray(y))
         return self._last_j[1]
@@ -208,7 +217,7 @@ class JaxCallback(ca.Callback):
         if self.level == 1:
             return [ca.DM(k.sp1, k.jacobian(x).ravel()[k.order1])]
         k.computed[2] += 1
-        H = np.asarray(k.hes(jnp.asarray(x), k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+        H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         nnz_rows = k.N * k.m * k.N * k.n
         return [ca.DM(k.sp2, H.ravel()[k.order2]), ca.DM(nnz_rows, k.N * k.m)]
 
@@ -250,14 +259,22 @@ def casadi_name(name: str) -> str:
 
 
 def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
-                 opts: dict | None = None, params: ParamBox | None = None) -> JaxCallback:
+                 opts: dict | None = None, params: ParamBox | None = None,
+                 speculate: bool = False, value_kernel=None) -> JaxCallback:
     """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function; with
     ``params``, ``f(x, params.value)``, the arrays read at each call (see the module docstring).
+
+    ``speculate=True`` computes the Jacobian whenever a value is asked for at a new point (one
+    forward-mode pass gives both): right where IPOPT accepts nearly every trial point and asks
+    for the derivatives there next (trim points, about 4 ms a solve saved), wasteful where line
+    searches reject many. ``value_kernel``: ``jax.jit(jax.vmap(f, in_axes=(0, None)))``, already
+    built by the caller for its own use, so the two share compiled programs.
 
     With ``batch=N`` the function takes the N points stacked (N * n_in,) and returns their outputs
     stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.
     The returned object is a ``casadi.Function``; it and its derivative callbacks stay alive for
     the process (see the module docstring).
     """
-    kernels = _Kernels(f, n_in, 1 if batch is None else batch, params)
+    kernels = _Kernels(f, n_in, 1 if batch is None else batch, params, speculate,
+                       value_kernel)
     return _keep(JaxCallback(casadi_name(name), kernels, 0, opts))

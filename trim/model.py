@@ -67,20 +67,22 @@ class TrimModel:
             self.params = ParamBox(p)
         else:
             self.pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
-        pfun = self.pfun
-        self._jit = jax.jit(lambda x, p: pfun(x, p))  # a surrogate module is not hashable
+        # points (k, 8) -> outputs (k, m); the bridge reuses it (one compile serves both)
+        self._batched = jax.jit(jax.vmap(self.pfun, in_axes=(0, None)))
 
     def outputs_at(self, x) -> dict[str, float]:
         """Outputs at one input vector (8,) in the paper's order, evaluated by JAX outside any
         optimiser, as {output name: value}. (``LowFidelityModel.evaluate`` is the physics'
         keyword interface; this is the flat one the optimisers use.)"""
         require_float64(f"TrimModel {self.name}")
-        y = np.asarray(self._jit(np.asarray(x, dtype=float), self.params.value))
+        y = np.asarray(self._batched(np.asarray(x, dtype=float)[None], self.params.value))[0]
         return dict(zip(self.outputs, map(float, y)))
 
-    def casadi(self, name: str, batch: int | None = None):
-        """This model as a CasADi function through the bridge (``batch``: N points stacked)."""
-        return jax_function(self.pfun, 8, batch=batch, name=name, params=self.params)
+    def casadi(self, name: str, batch: int | None = None, speculate: bool = False):
+        """This model as a CasADi function through the bridge (``batch``: N points stacked;
+        ``speculate``: see :func:`trim.bridge.jax_function`)."""
+        return jax_function(self.pfun, 8, batch=batch, name=name, params=self.params,
+                            speculate=speculate, value_kernel=self._batched)
 
     def update(self, fun) -> bool:
         """Make this model ``fun``, keeping everything compiled from it (the solvers in

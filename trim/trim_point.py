@@ -115,7 +115,7 @@ class TrimNLP:
         # speed [m/s], gamma [rad], weight [N], cg offset x, z [m], elastic penalty weight
         p = ca.MX.sym("p", 6)
         # the model as a CasADi function (kept: trim.sensitivity builds on the same one)
-        self.model_function = model.casadi(f"{model.name}_trim")
+        self.model_function = model.casadi(f"{model.name}_trim", speculate=True)
         g, power, reg = self.equations(self.model_function, u, p)
         self.power_kw = power  # the objective without its regularisation (trim.sensitivity)
         self.n_g = g.shape[0]
@@ -295,7 +295,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
                cg=None, max_starts: int | None = None, max_iter: int | None = None,
-               elastic: bool = False) -> TrimResult:
+               elastic: bool = False, elastic_weights: tuple | None = None) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
@@ -306,6 +306,9 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     ``max_iter`` caps IPOPT's iterations per start (default 200). ``elastic=True`` solves the
     exact-penalty form (residuals as penalised slacks): the same optimum where a trim exists, and
     a fast least-violation point where none does (what the corridor uses).
+    ``elastic_weights`` replaces the penalty weights tried in turn (default
+    :data:`ELASTIC_WEIGHTS`): the corridor continues from a neighbour's least-violation point at
+    the last weight alone.
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
@@ -355,7 +358,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     best = None
     iters = 0
     t_total = 0.0
-    weights = ELASTIC_WEIGHTS if elastic else (0.0,)
+    weights = (tuple(elastic_weights or ELASTIC_WEIGHTS)) if elastic else (0.0,)
     local = []  # every start's trim: the other local optima (refine asks the oracle there too)
     for start, lam in list(zip(starts, lams))[:max_starts]:
         cand = attempt(start, lam, weights[0])

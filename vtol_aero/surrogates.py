@@ -109,7 +109,16 @@ class Normaliser(eqx.Module):
 
 
 def _mlp(n_in, n_out, width, depth, activation, key, zero_last=False):
-    net = eqx.nn.MLP(n_in, n_out, width, depth, activation=ACTIVATIONS[activation], key=key)
+    def make(k):
+        return eqx.nn.MLP(n_in, n_out, width, depth, activation=ACTIVATIONS[activation], key=k)
+
+    if key is None:
+        # a skeleton whose arrays a saved model replaces: shapes only, zeros, no random draws
+        # (each eager draw compiles on its own: about 1.4 s of every load of a PIML-A)
+        shapes = eqx.filter_eval_shape(make, jax.random.PRNGKey(0))
+        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype)
+                            if isinstance(a, jax.ShapeDtypeStruct) else a, shapes)
+    net = make(key)
     if zero_last:  # starts as "no correction"
         last = net.layers[-1]
         net = eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), net,
@@ -321,11 +330,12 @@ def propeller_stats(model: LowFidelityModel, x):
 
 
 def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | None = None,
-          key=None, induced_spread=None) -> Surrogate:
+          key=None, induced_spread=None, skeleton: bool = False) -> Surrogate:
     """An untrained surrogate with normalisation fitted to the training data (x (m, 8), y (m, k)).
 
     ``induced_spread`` (6,) [m/s] skips measuring the solver's induced-velocity spread over the
-    training inputs (used when loading, where the saved scales replace it)."""
+    training inputs, and ``skeleton=True`` leaves the networks' weights at zero instead of drawing
+    them (both for loading, where the saved arrays replace them)."""
     cfg = config.resolved()
     model = model or LowFidelityModel("default")
     key = jax.random.PRNGKey(0) if key is None else key
@@ -333,7 +343,7 @@ def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | N
     xn = Normaliser.fit(x_train)
     yn = Normaliser.fit(y_train)
     n_out = len(cfg.outputs)
-    k1, k2 = jax.random.split(key)
+    k1, k2 = (None, None) if skeleton else jax.random.split(key)
     if cfg.kind == "lowfi":
         return LowFiSurrogate(xn, yn, cfg, model)
     if cfg.kind == "ann":

@@ -659,7 +659,8 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
     dummy_x = np.zeros((2, 8))
     dummy_y = np.zeros((2, n_out))
     model = LowFidelityModel(ac)
-    skel = build(cfg, dummy_x, dummy_y, model=model, induced_spread=np.ones(6))
+    skel = build(cfg, dummy_x, dummy_y, model=model, induced_spread=np.ones(6),
+                 skeleton=True)
     norms = {}
     for name in ("x_norm", "y_norm", "t_norm"):
         if f"{name}.mean" in flat:
