@@ -41,6 +41,19 @@ BUDGET = {"trim": 40, "paper": 60}
 CACHE = Path(__file__).parent / ".cache" / "reference_trims.json"
 
 
+def _physics_stamp() -> str:
+    """sha256 of the default aircraft file and of every source file of the physics."""
+    import hashlib
+
+    import vtol_aero
+
+    pkg = Path(vtol_aero.__file__).parent
+    h = hashlib.sha256()
+    for f in [pkg / "data" / "default_aircraft.toml", *sorted(pkg.glob("*.py"))]:
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()
+
+
 def reference_trims(speeds):
     """Least-power trims of the reference model itself (cached: they take minutes)."""
     import jax.numpy as jnp
@@ -48,7 +61,12 @@ def reference_trims(speeds):
     from vtol_aero.paper import OUTPUTS, paper_operating_point
     from vtol_aero.reference import ReferenceModel
 
+    # keyed by what the reference trims depend on: the aircraft file and the physics' sources (a
+    # cache from before a physics change would otherwise be compared with today's model)
+    stamp = _physics_stamp()
     cache = json.loads(CACHE.read_text()) if CACHE.is_file() else {}
+    if cache.get("_physics") != stamp:
+        cache = {"_physics": stamp}
     todo = [v for v in speeds if f"{v:g}" not in cache]
     if todo:
         ref = ReferenceModel("default")

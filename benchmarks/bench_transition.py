@@ -6,7 +6,9 @@
 Trains default-config PIML-A (``vtol-aero train --model piml-a --data trim``, seeds 0 .. N-1) on
 the bundled trim data, or takes saved model folders (``--models``), then solves the
 minimum-energy transition to ``--final-speed`` with the default settings of
-``trim.transition`` at each node count, for each model and for the low-fidelity model. Trained
+``trim.transition`` at each node count (a full solve, and mesh refinement from 20 nodes where it
+does not converge in 300 iterations: the ``stages`` column), for each model and for the
+low-fidelity model. Trained
 models are kept in ``--cache`` (default ``benchmarks/.transition_models``) and reused on a rerun.
 
 Targets (issue 13, 2-core CPU): optimal for 10 of 10 seeds and for the low-fidelity model at
@@ -60,7 +62,7 @@ def main():
     rows = []
     print(f"{'model':22s} {'nodes':>5s} {'status':>8s} {'iter':>5s} {'wall s':>7s} "
           f"{'solve s':>7s} {'model s':>7s} {'J evals':>7s} {'ipopt s':>7s} {'guess s':>7s} "
-          f"{'kJ':>6s} {'T s':>6s} {'defect':>8s}", flush=True)
+          f"{'kJ':>6s} {'T s':>6s} {'defect':>8s}  stages", flush=True)
     for name, model in models:
         model.outputs_at(np.array([20.0, 2.0, 6000, 6000, 20, 20, 0, 3000]))  # compile once
         corr = None
@@ -80,7 +82,9 @@ def main():
                   f"{r.solve_time_s:7.1f} {tm.get('model_s', np.nan):7.1f} "
                   f"{tm.get('model_evaluations', {}).get('jacobian', -1):7d} "
                   f"{tm.get('ipopt_and_casadi_s', np.nan):7.1f} {tm.get('guess_s', np.nan):7.1f} "
-                  f"{r.energy_J / 1e3:6.1f} {r.duration_s:6.1f} {r.defects:8.1e}", flush=True)
+                  f"{r.energy_J / 1e3:6.1f} {r.duration_s:6.1f} {r.defects:8.1e}  "
+                  + " > ".join(f"{d['stage']} {d['nodes']} {d['status']} {d['iterations']}"
+                               for d in r.extra.get("stages", [])), flush=True)
     print()
     print(f"{'nodes':>5s} {'optimal (surrogates)':>22s} {'lowfi':>8s} {'median wall s':>14s}")
     for n in nodes:

@@ -255,6 +255,38 @@ def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constrain
     assert r.duration_s > 30.0 / (0.3 * G) - 1e-6
 
 
+def test_transition_by_mesh_refinement_reaches_the_direct_optimum(monkeypatch):
+    # coarse nodes first, the optimum interpolated to the fine nodes: the same problem as the
+    # direct solve (so the same optimum on this smooth aircraft) and an honest record of its
+    # stages; a solve started at an optimum stays there; IPOPT options it refuses are named
+    import sys
+
+    from conftest import BOX, OUT, toy
+
+    from trim import transition
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    direct = transition(model, v_final=30.0, nodes=16, coarse_nodes=None)
+    # a full solve held to 3 iterations fails, and the coarse problem takes over
+    staged = transition(model, v_final=30.0, nodes=16, coarse_nodes=8,
+                        ipopt_options={"max_iter": 3})
+    assert direct.ok, direct.message
+    assert [(d["stage"], d["nodes"], d["status"]) for d in staged.extra["stages"]] == [
+        ("direct", 16, "failed"), ("coarse", 8, "failed")]
+    monkeypatch.setattr(sys.modules["trim.transition"], "DIRECT_MAX_ITER", 3)
+    staged = transition(model, v_final=30.0, nodes=16, coarse_nodes=8)
+    assert staged.ok, staged.message
+    assert [(d["stage"], d["nodes"], d["status"]) for d in staged.extra["stages"]] == [
+        ("direct", 16, "failed"), ("coarse", 8, "optimal"), ("from coarse", 16, "optimal")]
+    assert staged.energy_J == pytest.approx(direct.energy_J, rel=1e-4)
+    assert staged.duration_s == pytest.approx(direct.duration_s, rel=1e-3)
+    again = transition(model, v_final=30.0, nodes=16, start=direct)
+    assert again.ok and again.energy_J == pytest.approx(direct.energy_J, rel=1e-5)
+    with pytest.raises(ValueError, match="No such IPOPT option: mu_stratey"):
+        transition(model, v_final=30.0, nodes=8, ipopt_options={"mu_stratey": "adaptive"})
+
+
 def _central_difference(model, speed, parameter, h):
     """Slope of the trimmed power and controls from two trims at parameter +- h."""
     if parameter == "mass":

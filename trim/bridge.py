@@ -102,8 +102,11 @@ class _Kernels:
             y = fp(x, p)
             return y, y
 
-        # (N, m, n), (N, m)
-        self.jac = jax.jit(jax.vmap(jax.jacfwd(with_value, has_aux=True), in_axes=(0, None)))
+        # (N, m, n), (N, m): forward mode over the inputs, or reverse mode over the outputs where
+        # they are clearly fewer (PIML-A at 60 points, 4 outputs of 6 inputs: 55 against 72 ms;
+        # at one point, 7 of 8: 1.57 against 1.30 ms, so forward stays there)
+        jac = jax.jacrev if 3 * m <= 2 * n else jax.jacfwd
+        self.jac = jax.jit(jax.vmap(jac(with_value, has_aux=True), in_axes=(0, None)))
         # IPOPT asks for the objective and the constraints (and their derivatives) separately at
         # the same point; one evaluation serves both (the last point's value and Jacobian)
         self._last_f = (None, None)

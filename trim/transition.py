@@ -45,6 +45,15 @@ __all__ = ["TransitionResult", "transition"]
 G = 9.80665
 _EPS = 0.5
 LBFGS_HISTORY = 100
+COARSE_NODES = 20  # transition(): the mesh-refinement stage's node count
+# transition(): the iterations a full solve gets before mesh refinement takes over (converged
+# default PIML-A solves at 60 nodes take 65-150)
+DIRECT_MAX_ITER = 300
+# IPOPT from a previous solution: keep it where it is (IPOPT's defaults push every variable 1 %
+# into its bounds and start the barrier at 0.1, which undoes an optimum's active set). On two
+# default PIML-A seeds at 60 nodes from their 20-node optima: 103 -> 51 and 456 (not converged)
+# -> 118 iterations
+START_OPTIONS = {"mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}
 
 
 @dataclass
@@ -161,14 +170,27 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                tilt_rate_deg_s: float = 15.0, altitude_band_m: float = 2.0,
                duration_bounds=(5.0, 120.0), hessian: str = "limited-memory",
                corridor=None, max_time_s: float | None = None,
-               ipopt_options: dict | None = None, progress: bool = True) -> TransitionResult:
+               ipopt_options: dict | None = None, progress: bool = True,
+               coarse_nodes: int | None = COARSE_NODES,
+               start: TransitionResult | None = None) -> TransitionResult:
     """Optimal transition from hover to level flight at ``v_final`` [m/s].
 
     ``corridor`` (a :class:`~trim.corridor_map.CorridorResult` of the same model) gives the initial
     guess: the least-power trimmed tilt at each speed. Without one, the guess comes from trims
-    along a constant-acceleration ramp. ``max_time_s`` caps IPOPT's wall time; a solve that
-    reaches it comes back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to
-    IPOPT over the defaults (e.g. ``{"max_iter": 3000}``)."""
+    along a constant-acceleration ramp. ``start`` (a previous result, any node count) gives it
+    instead: its states, controls and duration interpolated to these nodes.
+
+    With more than ``coarse_nodes`` nodes, a full solve that does not converge within
+    :data:`DIRECT_MAX_ITER` iterations is followed by mesh refinement: the problem is solved on
+    ``coarse_nodes`` nodes from the same guess, and that optimum, interpolated, starts the full
+    problem again (a coarse problem is cheaper per iteration and, on the surrogates measured,
+    converges where the full one from a crude guess does not). ``result.extra["stages"]``
+    records each stage. ``coarse_nodes=None`` solves the full problem once, with IPOPT's
+    iteration limit.
+
+    ``max_time_s`` caps IPOPT's wall time (over all the solves); a solve that reaches it comes
+    back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to IPOPT over the
+    defaults (e.g. ``{"max_iter": 3000}``)."""
     if objective not in ("energy", "time", "mix"):
         raise ValueError(f"transition: objective {objective!r}; expected 'energy', 'time' or "
                          "'mix'.")
@@ -178,6 +200,38 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                                 f"lies outside the trusted speed range [{lo_v:g}, {hi_v:g}] "
                                 "m/s; not solved.", *(np.zeros(0),) * 5, np.zeros((0, 8)),
                                 np.zeros(0), math.nan, math.nan)
+    n = int(nodes)
+    if start is None and coarse_nodes and n > int(coarse_nodes):
+        kw = dict(v_final=v_final, objective=objective, time_weight=time_weight,
+                  max_accel_g=max_accel_g, tilt_rate_deg_s=tilt_rate_deg_s,
+                  altitude_band_m=altitude_band_m, duration_bounds=duration_bounds,
+                  hessian=hessian, progress=progress, coarse_nodes=None)
+        t_begin = time.perf_counter()
+
+        def left():
+            spent = sum(r.solve_time_s for _, r in tries)
+            return None if max_time_s is None else max(1.0, max_time_s - spent)
+
+        tries = []
+        capped = {"max_iter": DIRECT_MAX_ITER, **(ipopt_options or {})}
+        tries.append(("direct", transition(model, nodes=n, corridor=corridor,
+                                           max_time_s=max_time_s, ipopt_options=capped, **kw)))
+        if not tries[-1][1].ok:
+            coarse = transition(model, nodes=int(coarse_nodes), corridor=corridor,
+                                max_time_s=left(), ipopt_options=ipopt_options, **kw)
+            tries.append(("coarse", coarse))
+            if coarse.ok:
+                tries.append(("from coarse", transition(model, nodes=n, start=coarse,
+                                                        max_time_s=left(),
+                                                        ipopt_options=ipopt_options, **kw)))
+        res = tries[-1][1] if len(tries[-1][1].time) == n else tries[0][1]
+        res.extra["stages"] = [{"stage": name, "nodes": len(r.time), "status": r.status,
+                                "iterations": r.iterations, "solve_s": r.solve_time_s}
+                               for name, r in tries]
+        res.extra["total_s"] = time.perf_counter() - t_begin
+        res.iterations = sum(r.iterations for _, r in tries)
+        res.solve_time_s = sum(r.solve_time_s for _, r in tries)
+        return res
     ac = model.aircraft
     mass, w_n = ac.mass.mass, ac.weight
     r = ac.reference
@@ -189,7 +243,6 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     c_lo = np.array([lo[1], max(lo[2], lo[3]), max(lo[4], lo[5]), lo[6], lo[7]])
     c_hi = np.array([hi[1], min(hi[2], hi[3]), min(hi[4], hi[5]), hi[6], hi[7]])
     c_w = np.where(c_hi > c_lo, c_hi - c_lo, 1.0)
-    n = int(nodes)
     opti = ca.Opti()
     U = opti.variable(5, n)  # scaled controls
     S = opti.variable(4, n)  # u/V_f, w/5, h/5, x/1000
@@ -250,17 +303,25 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     opti.minimize(J + reg)
     # initial guess: a constant-acceleration ramp at the trimmed controls
     t_guess = min(max(v_final / (0.4 * max_accel_g * G), duration_bounds[0]), duration_bounds[1])
-    guess = _guess_from_corridor(corridor, n, v_final) if corridor is not None else None
     t_g = time.perf_counter()
-    ramp, cg = guess if guess is not None else _guess(model, n, v_final, t_guess)
+    if start is not None and len(start.time) >= 2:
+        # a previous solution, interpolated to these nodes
+        tau0, tau = np.linspace(0, 1, len(start.time)), np.linspace(0, 1, n)
+        t_guess = float(np.clip(start.duration_s, *duration_bounds))
+        for i, v in enumerate((start.u, start.w, start.h, start.x)):
+            opti.set_initial(S[i, :], np.interp(tau, tau0, v) / sc[i])
+        cg = np.stack([np.interp(tau, tau0, start.inputs[:, i]) for i in c_idx], axis=1)
+    else:
+        guess = _guess_from_corridor(corridor, n, v_final) if corridor is not None else None
+        ramp, cg = guess if guess is not None else _guess(model, n, v_final, t_guess)
+        tt = np.linspace(0, t_guess, n)
+        opti.set_initial(S[0, :], ramp / sc[0])
+        opti.set_initial(S[1, :], 0.0)
+        opti.set_initial(S[2, :], 0.0)
+        opti.set_initial(S[3, :], np.cumsum(np.r_[0, np.diff(tt) * 0.5 * (ramp[1:] + ramp[:-1])])
+                         / sc[3])
     t_guess_s = time.perf_counter() - t_g
     opti.set_initial(T, t_guess)
-    tt = np.linspace(0, t_guess, n)
-    opti.set_initial(S[0, :], ramp / sc[0])
-    opti.set_initial(S[1, :], 0.0)
-    opti.set_initial(S[2, :], 0.0)
-    opti.set_initial(S[3, :], np.cumsum(np.r_[0, np.diff(tt) * 0.5 * (ramp[1:] + ramp[:-1])])
-                     / sc[3])
     opti.set_initial(U, ((cg - c_lo) / c_w).T.clip(0, 1))
     opti.solver("ipopt", {"print_time": 0, "error_on_fail": False},
                 {"print_level": 0, "sb": "yes", "hessian_approximation": hessian,
@@ -269,13 +330,20 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                  "limited_memory_max_history": LBFGS_HISTORY,
                  "max_iter": 1500, "tol": 1e-6,
                  **({"max_wall_time": float(max_time_s)} if max_time_s else {}),
+                 **(START_OPTIONS if start is not None else {}),
                  **(ipopt_options or {})})
     t0 = time.perf_counter()
     used0 = f.usage()
     try:
         val = opti.solve_limited().value
-    except RuntimeError:  # IPOPT gave up (e.g. infeasible): report the last iterate
-        val = opti.debug.value
+    except RuntimeError as exc:
+        text = str(exc)
+        if "No such IPOPT option" in text or "Invalid options" in text:
+            raise ValueError(f"transition: IPOPT refused ipopt_options={ipopt_options!r} "
+                             f"({text.strip().splitlines()[-1].split(': ', 1)[-1]}). Fix: check "
+                             "the names and values against IPOPT's option list "
+                             "(https://coin-or.github.io/Ipopt/OPTIONS.html).") from None
+        val = opti.debug.value  # IPOPT gave up (e.g. infeasible): report the last iterate
     dt_solve = time.perf_counter() - t0
     used1 = f.usage()
     stats = opti.stats()
