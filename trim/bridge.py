@@ -267,11 +267,11 @@ def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
     """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function; with
     ``params``, ``f(x, params.value)``, the arrays read at each call (see the module docstring).
 
-    ``speculate=True`` computes the Jacobian whenever a value is asked for at a new point (one
-    forward-mode pass gives both): right where IPOPT accepts nearly every trial point and asks
-    for the derivatives there next (trim points, about 4 ms a solve saved), wasteful where line
-    searches reject many. ``value_kernel``: ``jax.jit(jax.vmap(f, in_axes=(0, None)))``, already
-    built by the caller for its own use, so the two share compiled programs.
+    ``speculate=True`` computes the Jacobian whenever a value is asked for at a new point (the
+    Jacobian's pass gives the value too): right where IPOPT accepts nearly every trial point and
+    asks for the derivatives there next (trim points, about 4 ms a solve saved), wasteful where
+    line searches reject many. ``value_kernel``: ``jax.jit(jax.vmap(f, in_axes=(0, None)))``,
+    already built by the caller for its own use, so the two share compiled programs.
 
     With ``batch=N`` the function takes the N points stacked (N * n_in,) and returns their outputs
     stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.

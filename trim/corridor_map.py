@@ -205,7 +205,8 @@ def corridor(model: TrimModel, speeds, tilts, hover_rotors: bool = True,
     lower speed (a trim, or a least-violation point), each row's first cell from the row below,
     and each row is walked back down from its trims (see :func:`_corridor_row`). On the 46 x 56
     grid of ``benchmarks/bench_trim.py`` this finds the same cells, at the same power, as the
-    first version's cold multi-start at every cell after a cell without a trim, in half the time.
+    previous warm start from the last trimmed cell of the row (every cell before a row's first
+    trim solved cold from three guesses), in half the time.
 
     ``hover_rotors=False`` keeps the hover rotors stopped (the wing-borne corridor).
     ``elastic`` solves each cell's exact-penalty form, so a cell without a trim ends at its
