@@ -42,7 +42,8 @@ CACHE = Path(__file__).parent / ".cache" / "reference_trims.json"
 
 
 def _physics_stamp() -> str:
-    """sha256 of the default aircraft file and of every source file of the physics."""
+    """sha256 of the default aircraft file and of every module of the vtol_aero package (more
+    than the physics: a change anywhere in it recomputes the reference trims, never too few)."""
     import hashlib
 
     import vtol_aero
@@ -61,7 +62,7 @@ def reference_trims(speeds):
     from vtol_aero.paper import OUTPUTS, paper_operating_point
     from vtol_aero.reference import ReferenceModel
 
-    # keyed by what the reference trims depend on: the aircraft file and the physics' sources (a
+    # keyed by what the reference trims depend on: the aircraft file and the package's sources (a
     # cache from before a physics change would otherwise be compared with today's model)
     stamp = _physics_stamp()
     cache = json.loads(CACHE.read_text()) if CACHE.is_file() else {}

@@ -208,19 +208,22 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                   hessian=hessian, progress=progress, coarse_nodes=None)
         t_begin = time.perf_counter()
 
-        def left():
+        def left():  # IPOPT seconds left of max_time_s (None: no cap)
             spent = sum(r.solve_time_s for _, r in tries)
-            return None if max_time_s is None else max(1.0, max_time_s - spent)
+            return None if max_time_s is None else max_time_s - spent
+
+        def time_left():
+            return left() is None or left() > 1.0
 
         tries = []
         capped = {"max_iter": DIRECT_MAX_ITER, **(ipopt_options or {})}
         tries.append(("direct", transition(model, nodes=n, corridor=corridor,
                                            max_time_s=max_time_s, ipopt_options=capped, **kw)))
-        if not tries[-1][1].ok:
+        if not tries[-1][1].ok and time_left():
             coarse = transition(model, nodes=int(coarse_nodes), corridor=corridor,
                                 max_time_s=left(), ipopt_options=ipopt_options, **kw)
             tries.append(("coarse", coarse))
-            if coarse.ok:
+            if coarse.ok and time_left():
                 tries.append(("from coarse", transition(model, nodes=n, start=coarse,
                                                         max_time_s=left(),
                                                         ipopt_options=ipopt_options, **kw)))
