@@ -62,14 +62,17 @@ def test_gradients_of_every_output_match_finite_differences(default_model, where
 def test_latin_hypercube_envelope_is_finite(default_model):
     f = paper_function(default_model)
     x = LO + qmc.LatinHypercube(d=8, seed=2023).random(1000) * (HI - LO)
-    # value and Jacobian from one forward pass per point (the value rides along as aux)
-    value_jac = jax.jit(jax.vmap(jax.jacfwd(lambda z: (f(z), f(z)), has_aux=True)))
-    jac, y = value_jac(jnp.asarray(x))
+
+    def residual(z):  # every BEMT solve's normalised residual (see RotorSolution.residual)
+        return default_model.propeller(vtol_aero.paper.paper_operating_point(default_model, z))[1]
+
+    # value, Jacobian and residual from one compiled forward pass per point (value and residual
+    # ride along as aux)
+    value_jac = jax.jit(jax.vmap(jax.jacfwd(lambda z: (f(z), (f(z), residual(z))),
+                                            has_aux=True)))
+    jac, (y, res) = value_jac(jnp.asarray(x))
     assert np.all(np.isfinite(y)) and np.all(np.isfinite(jac))
-    # every BEMT solve converged (normalised residual; see RotorSolution.residual)
-    res = jax.jit(jax.vmap(lambda z: default_model.propeller(
-        vtol_aero.paper.paper_operating_point(default_model, z))[1]))(jnp.asarray(x))
-    assert float(jnp.max(res)) < 1e-8
+    assert float(jnp.max(res)) < 1e-8  # every BEMT solve converged
 
 
 # ------------------------------------------------------------------ default aircraft (issue 2 §3)

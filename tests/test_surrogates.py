@@ -71,11 +71,26 @@ def test_training_reduces_the_loss(default_model, data, kind, factor):
 def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
     x, y = data
     cfg = SurrogateConfig(kind=kind, outputs=("CL", "Cm", "power"), **SMALL)
-    sur, hist = train(cfg, x, y, model=default_model, progress=False,
-                      tc=TrainConfig(steps=3, pretrain_steps=3, pretrain_points=16))
+    if kind in ("lowfi", "ann"):
+        sur, hist = train(cfg, x, y, model=default_model, progress=False,
+                          tc=TrainConfig(steps=3))
+    else:
+        # what training leaves in a physics-infused model, without compiling a training step
+        # (about 20 s a kind; test_training_reduces_the_loss trains them): every trainable
+        # array moved off its initial value and a physics gate that mixes both sources
+        from vtol_aero.training import History
+
+        sur = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(3))
+        params, static = eqx.partition(sur, sur.trainable())
+        rng = np.random.default_rng(3)
+        params = jax.tree.map(lambda a: a + 0.05 * rng.normal(size=np.shape(a)), params)
+        sur = dataclasses.replace(eqx.combine(params, static), gate=(1.0, 0.0, 1.0))
+        hist = History(step=[0, 1], train_loss=[1.0, 0.5], stop_loss=[1.0, 0.6],
+                       gate=[1.0, 0.0, 1.0], config=dataclasses.asdict(TrainConfig()))
     save_model(sur, tmp_path / kind, hist)
     back = load_model(tmp_path / kind)
     np.testing.assert_array_equal(np.asarray(sur.batch(x[:5])), np.asarray(back.batch(x[:5])))
+    assert getattr(back, "gate", ()) == getattr(sur, "gate", ())
 
 
 def test_bad_model_files_are_refused(tmp_path, default_model, data):
