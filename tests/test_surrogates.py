@@ -12,6 +12,7 @@ from jax.test_util import check_grads
 
 from vtol_aero.cli import main
 from vtol_aero.data import ModelFileError, bundled
+from vtol_aero.paper import paper_function
 from vtol_aero.surrogates import SurrogateConfig, build
 from vtol_aero.training import Ensemble, TrainConfig, load_model, rmse, save_model, train
 
@@ -91,6 +92,28 @@ def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
     back = load_model(tmp_path / kind)
     np.testing.assert_array_equal(np.asarray(sur.batch(x[:5])), np.asarray(back.batch(x[:5])))
     assert getattr(back, "gate", ()) == getattr(sur, "gate", ())
+
+
+def test_a_model_of_the_inplane_physics_loads_onto_that_physics(tmp_path, data):
+    # the physics' options are part of the model: loaded onto the default physics instead, the
+    # same weights would predict other numbers without a word
+    from vtol_aero import LowFidelityModel
+
+    x, y = data
+    physics = LowFidelityModel("default", inplane_force=True)
+    sur, hist = train(SurrogateConfig(kind="lowfi", outputs=("CL", "Cm", "power")), x, y,
+                      model=physics, progress=False)
+    d = save_model(sur, tmp_path / "m", hist)
+    meta = json.loads((d / "model.json").read_text())
+    # a version 2 reader refuses it rather than loading it onto its default physics
+    assert meta["format_version"] == 3
+    assert meta["physics"] == {"inplane_force": True, "n_stations": 16}
+    back = load_model(d)
+    assert back.physics().inplane
+    pred = np.asarray(back.batch(x[:5]))
+    np.testing.assert_array_equal(np.asarray(sur.batch(x[:5])), pred)
+    plain = jax.vmap(paper_function(LowFidelityModel("default"), ("CL", "Cm", "power")))(x[:5])
+    assert not np.allclose(pred, np.asarray(plain), rtol=1e-6)
 
 
 def test_bad_model_files_are_refused(tmp_path, default_model, data):

@@ -47,6 +47,7 @@ def _parameters(row: dict) -> list[str]:
     return [k for k in row if k not in ROW_FIELDS and not k.startswith(_SLOPE)]
 
 
+LOWFI = ("lowfi", "lowfi+inplane")  # the physics itself (the latter with the in-plane force)
 _CACHE: dict = {}  # per process: (model spec, aircraft, changes) -> TrimModel, compiled once
 
 
@@ -67,7 +68,7 @@ def check_grid(grid: dict, model: str = "lowfi", aircraft: str = "default") -> d
             raise ValueError(f"sweep: parameter {path!r} has values {list(values)!r}; expected "
                              "a non-empty list of finite numbers.")
         base[path] = design_value(data, path)  # DesignPathError (a ValueError) names the fix
-        if model != "lowfi" and trim_parameter(path) is None:
+        if model not in LOWFI and trim_parameter(path) is None:
             raise DesignPathError(
                 f"sweep: parameter {path!r} changes the aircraft, and the model {model!r} is a "
                 "surrogate trained on one aircraft: it does not know geometry. Fix: sweep it with "
@@ -87,8 +88,9 @@ def _model(spec: str, aircraft: str, changes: tuple):
 
     key = (spec, aircraft, changes)
     if key not in _CACHE:
-        if spec == "lowfi":
-            _CACHE[key] = TrimModel.lowfi(aircraft_variant(aircraft, dict(changes)))
+        if spec in LOWFI:
+            _CACHE[key] = TrimModel.lowfi(aircraft_variant(aircraft, dict(changes)),
+                                          inplane_force=spec == "lowfi+inplane")
         else:
             if changes:
                 raise ValueError(f"{[c[0] for c in changes]} need the low-fidelity model (a "
@@ -126,7 +128,7 @@ def _point(job: dict) -> list[dict]:
         slopes = [k for k in point if job.get("slopes") and trim_parameter(k) is not None]
         # with the low-fidelity model, a surface's span, chord or twist too: the derivative at
         # this variant, per unit of the swept (absolute) value
-        geometric = [k for k in point if job.get("slopes") and job["model"] == "lowfi"
+        geometric = [k for k in point if job.get("slopes") and job["model"] in LOWFI
                      and geometric_parameter(k) is not None]
         for v in job["speeds"]:
             r = solve_trim(model, float(v), job["gamma"], mass=mass, cg=cg)
@@ -178,7 +180,8 @@ def sweep(grid: dict, speeds=(0.0, 10.0, 20.0, 30.0, 40.0), model: str = "lowfi"
     process, and a geometric slope one more compilation per grid point (about 20 s on 2 cores:
     each point is another aircraft).
 
-    ``model`` is ``"lowfi"`` or a saved model folder. By default it runs in ``workers`` local
+    ``model`` is ``"lowfi"``, ``"lowfi+inplane"`` (with the rotors' in-plane force) or a saved
+    model folder. By default it runs in ``workers`` local
     processes (inline when 1); pass a ``dask.distributed.Client`` to run on its cluster instead.
     Rows come back in grid order whichever engine ran them.
     """

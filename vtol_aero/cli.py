@@ -390,6 +390,7 @@ def cmd_train(args) -> int:
                      time_budget_s=args.time_budget)
     trained = train_on_dataset(cfg, ds, tc, ensemble=args.ensemble, cv=args.cv,
                                aircraft=args.aircraft, progress=not args.quiet,
+                               inplane_force=args.inplane_force,
                                say=lambda m: _say(args, m),
                                command="vtol-aero " + " ".join(sys.argv[1:]))
     trained.save(args.out, overwrite=args.force)
@@ -429,13 +430,20 @@ def cmd_evaluate_model(args) -> int:
     return 0
 
 
+# --model names of the physics itself: the paper's low-fidelity model, and the same with the
+# rotors' in-plane force (docs/blown_wing.md)
+LOWFI_MODELS = ("lowfi", "lowfi+inplane")
+MODEL_HELP = ("'lowfi', 'lowfi+inplane' (with the rotors' in-plane force) or a saved model "
+              "folder")
+
+
 def _trim_model(args, name=None):
-    """The model of --model (or ``name``): 'lowfi' or a saved model's folder."""
+    """The model of --model (or ``name``): 'lowfi', 'lowfi+inplane' or a saved model's folder."""
     from trim import TrimModel
 
     name = args.model if name is None else name
-    if name == "lowfi":
-        return TrimModel.lowfi(args.aircraft)
+    if name in LOWFI_MODELS:
+        return TrimModel.lowfi(args.aircraft, inplane_force=name == "lowfi+inplane")
     return TrimModel.load(name, None if args.aircraft == "default" else args.aircraft)
 
 
@@ -788,7 +796,7 @@ def cmd_refine(args) -> int:
     speeds = _floats(args.speed, "speed")
     if len(speeds) > 200:
         raise InputError(f"--speed: {len(speeds)} speeds; at most 200 per call.")
-    if args.model == "lowfi" or not Path(args.model).is_dir():
+    if args.model in LOWFI_MODELS or not Path(args.model).is_dir():
         raise InputError(f"--model {args.model}: expected a model folder written by 'vtol-aero "
                          "train' (refine adds a correction to a saved model; for the physics "
                          "alone, 'vtol-aero train --model lowfi --data D --out F' writes one).")
@@ -915,6 +923,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="dataset CSV, or 'paper' / 'trim'")
     p.add_argument("--out", required=True, help="folder to write the model to")
     p.add_argument("--aircraft", default="default", help="aircraft TOML of the physics")
+    p.add_argument("--inplane-force", action="store_true",
+                   help="physics with the rotors' in-plane force (recorded in the model)")
     p.add_argument("--outputs", default=None, help="comma-separated outputs (default: all)")
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--learning-rate", type=float, default=3e-3)
@@ -948,7 +958,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("trim", help="least-power trim points (IPOPT)", epilog=EPILOG_TRIM,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
-    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--model", default="lowfi", help=MODEL_HELP)
     p.add_argument("--speed", default="0,10,20,30,40", help="comma-separated speeds [m/s]")
     p.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle [deg]")
     p.add_argument("--asymmetric", action="store_true",
@@ -963,7 +973,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("corridor", help="transition corridor on a speed x tilt grid",
                        epilog=EPILOG_CORRIDOR, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
-    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--model", default="lowfi", help=MODEL_HELP)
     p.add_argument("--speeds", default="0:45:5", help="LO:HI:STEP [m/s]")
     p.add_argument("--tilts", default="0:110:10", help="LO:HI:STEP [deg]")
     p.add_argument("--no-hover-rotors", action="store_true", help="hover rotors stopped")
@@ -980,7 +990,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "of the aircraft file)", epilog=EPILOG_SWEEP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
-    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--model", default="lowfi", help=MODEL_HELP)
     p.add_argument("--param", action="append", required=True, metavar="PATH=VALUES",
                    help="a parameter and its values, LO:HI:STEP or comma-separated; repeat for "
                         "a grid (every combination)")
@@ -1011,7 +1021,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG_TRANSITION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("aircraft", nargs="?", default="default", help="aircraft TOML file")
-    p.add_argument("--model", default="lowfi", help="'lowfi' or a saved model folder")
+    p.add_argument("--model", default="lowfi", help=MODEL_HELP)
     p.add_argument("--final-speed", type=float, default=35.0, help="cruise speed [m/s]")
     p.add_argument("--nodes", type=int, default=40, help="collocation nodes")
     p.add_argument("--objective", default="energy", choices=["energy", "time", "mix"])

@@ -51,6 +51,12 @@ __all__ = ["TrainConfig", "History", "train", "save_model", "load_model", "Model
            "load_any"]
 
 MODEL_FORMAT = 2  # 2: model.json carries a sha256 of its own content
+# 3: model.json records the physics' options ("physics": in-plane force, BEMT stations), written
+# only where they differ from the defaults, so a reader that knows only version 2 refuses the
+# file instead of loading it onto the default physics; both versions are read
+PHYSICS_FORMAT = 3
+READABLE_FORMATS = (MODEL_FORMAT, PHYSICS_FORMAT)
+DEFAULT_PHYSICS = {"inplane_force": False, "n_stations": 16}
 # AdamW weight decay by kind, chosen by 3-fold cross-validation on the bundled trim data's
 # training rows (ANN: 150 x 4 at 1e-4 / 1e-2 / 0.1 / 1 / 3 / 10 gave held-out losses 0.211 /
 # 0.202 / 0.204 / 0.193 / 0.186 / 0.192; PIML-A: benchmarks/select_regularisation.py)
@@ -442,6 +448,15 @@ def _meta_digest(meta: dict) -> str:
                           .encode("utf-8")).hexdigest()
 
 
+def physics_options(model: LowFidelityModel | None) -> dict:
+    """The low-fidelity model's options that a saved surrogate must be rebuilt with."""
+    if model is None:
+        return dict(DEFAULT_PHYSICS)
+    n_st = (DEFAULT_PHYSICS["n_stations"] if model.rotor_params is None
+            else int(model.rotor_params.r.shape[1]))
+    return {"inplane_force": bool(model.inplane), "n_stations": n_st}
+
+
 def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None:
     """Write one model's files into ``folder`` (a new, empty staging folder)."""
     from . import __version__
@@ -449,14 +464,18 @@ def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None
     buf = io.BytesIO()
     np.savez(buf, **_leaves(sur))
     weights = buf.getvalue()
-    ac = aircraft or (sur.physics().aircraft if sur.physics() is not None else None)
+    phys = sur.physics()
+    ac = aircraft or (phys.aircraft if phys is not None else None)
+    options = physics_options(phys)
     meta = {
-        "format": "vtol-aero surrogate", "format_version": MODEL_FORMAT,
+        "format": "vtol-aero surrogate",
+        "format_version": MODEL_FORMAT if options == DEFAULT_PHYSICS else PHYSICS_FORMAT,
         "vtol_aero_version": __version__, "config": sur.config.to_json(),
         "inputs": list(PAPER_INPUTS), "outputs": list(sur.output_names),
         "aircraft": {"source": ac.source, "sha256": ac.sha256} if ac else None,
         "weights_sha256": hashlib.sha256(weights).hexdigest(),
         "physics_gate": list(getattr(sur, "gate", ())),
+        **({} if options == DEFAULT_PHYSICS else {"physics": options}),
         "history": history.to_json() if history else None,
         **(extra or {}),
     }
@@ -499,14 +518,15 @@ class Trained:
 def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
                      tc: TrainConfig | None = None, ensemble: int = 1, cv: int = 0,
                      aircraft="default", progress: bool = True, say=None,
-                     command: str | None = None) -> Trained:
+                     command: str | None = None, inplane_force: bool = False) -> Trained:
     """Train ``config`` (a :class:`SurrogateConfig`, or a kind: then it predicts every output
     of the dataset) on the dataset's training rows (:meth:`Dataset.training_rows`), as
     ``vtol-aero train`` does: ``ensemble`` members from seeds ``tc.seed``, ``tc.seed + 1``, ...;
     with ``cv`` >= 2 the regularisation is chosen first by ``cv``-fold cross-validation on those
     rows (:func:`select_regularisation`). ``say(msg)`` hears one line per member. The result
     carries what a trim of the saved model needs (the trusted box) and saves with
-    :meth:`Trained.save`."""
+    :meth:`Trained.save`. ``inplane_force``: the physics with the rotors' in-plane force (see
+    :class:`vtol_aero.model.LowFidelityModel`), recorded in the saved model."""
     if ensemble < 1:
         raise ValueError(f"ensemble = {ensemble}: expected at least 1 member.")
     cfg = (SurrogateConfig(kind=config, outputs=tuple(dataset.output_names))
@@ -517,7 +537,7 @@ def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
         raise DataError(f"{dataset.source}: only {len(tr)} usable training rows; expected at "
                         "least 4.")
     y = tr.columns(cfg.outputs)
-    model = LowFidelityModel(aircraft)
+    model = LowFidelityModel(aircraft, inplane_force=inplane_force)
     box = dataset.trusted_box(tr)
     record = None
     if cv:
@@ -601,10 +621,12 @@ def load_meta(folder: str | Path) -> tuple[dict, bytes]:
                              "file.") from None
     if not isinstance(meta, dict):
         raise ModelFileError(f"{meta_p}: not a model description (a JSON object). Fix: retrain.")
-    if meta.get("format") != "vtol-aero surrogate" or meta.get("format_version") != MODEL_FORMAT:
+    if (meta.get("format") != "vtol-aero surrogate"
+            or meta.get("format_version") not in READABLE_FORMATS):
         raise ModelFileError(f"{meta_p}: format {meta.get('format')!r} version "
                              f"{meta.get('format_version')!r}; expected 'vtol-aero surrogate' "
-                             f"version {MODEL_FORMAT}. Fix: retrain with this vtol-aero.")
+                             f"version {' or '.join(map(str, READABLE_FORMATS))}. Fix: retrain "
+                             "with this vtol-aero.")
     try:
         ok = meta.get("sha256") == _meta_digest(meta)
     except (TypeError, ValueError):
@@ -658,7 +680,14 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
     n_out = len(cfg.outputs)
     dummy_x = np.zeros((2, 8))
     dummy_y = np.zeros((2, n_out))
-    model = LowFidelityModel(ac)
+    options = {**DEFAULT_PHYSICS, **(meta.get("physics") or {})}
+    if (set(options) != set(DEFAULT_PHYSICS) or not isinstance(options["inplane_force"], bool)
+            or not isinstance(options["n_stations"], int) or options["n_stations"] < 2):
+        raise ModelFileError(f"{meta_p}: physics {meta.get('physics')!r}; expected "
+                             "{'inplane_force': true or false, 'n_stations': an integer >= 2}. "
+                             "Fix: retrain.")
+    model = LowFidelityModel(ac, n_stations=options["n_stations"],
+                             inplane_force=options["inplane_force"])
     skel = build(cfg, dummy_x, dummy_y, model=model, induced_spread=np.ones(6),
                  skeleton=True)
     norms = {}
