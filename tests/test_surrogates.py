@@ -12,7 +12,6 @@ from jax.test_util import check_grads
 
 from vtol_aero.cli import main
 from vtol_aero.data import ModelFileError, bundled
-from vtol_aero.paper import paper_function
 from vtol_aero.surrogates import SurrogateConfig, build
 from vtol_aero.training import Ensemble, TrainConfig, load_model, rmse, save_model, train
 
@@ -96,24 +95,34 @@ def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
 
 def test_a_model_of_the_inplane_physics_loads_onto_that_physics(tmp_path, data):
     # the physics' options are part of the model: loaded onto the default physics instead, the
-    # same weights would predict other numbers without a word
+    # same weights would predict other numbers without a word (that the option changes the
+    # loads: tests/test_validation.py; that a loaded model predicts identically: above)
+    from test_safety import _rehash
+
     from vtol_aero import LowFidelityModel
 
     x, y = data
-    physics = LowFidelityModel("default", inplane_force=True)
+    physics = LowFidelityModel("default", inplane_force=True, n_stations=12)
     sur, hist = train(SurrogateConfig(kind="lowfi", outputs=("CL", "Cm", "power")), x, y,
                       model=physics, progress=False)
     d = save_model(sur, tmp_path / "m", hist)
     meta = json.loads((d / "model.json").read_text())
     # a version 2 reader refuses it rather than loading it onto its default physics
     assert meta["format_version"] == 3
-    assert meta["physics"] == {"inplane_force": True, "n_stations": 16}
-    back = load_model(d)
-    assert back.physics().inplane
-    pred = np.asarray(back.batch(x[:5]))
-    np.testing.assert_array_equal(np.asarray(sur.batch(x[:5])), pred)
-    plain = jax.vmap(paper_function(LowFidelityModel("default"), ("CL", "Cm", "power")))(x[:5])
-    assert not np.allclose(pred, np.asarray(plain), rtol=1e-6)
+    assert meta["physics"] == {"inplane_force": True, "n_stations": 12}
+    back = load_model(d).physics()
+    assert back.inplane and back.rotor_params.r.shape == physics.rotor_params.r.shape
+    # default physics: format 2 and no record, as before
+    d2 = save_model(build(SurrogateConfig(kind="lowfi", outputs=("CL", "Cm", "power")), x, y),
+                    tmp_path / "m2")
+    assert json.loads((d2 / "model.json").read_text())["format_version"] == 2
+    assert not load_model(d2).physics().inplane
+    # a physics record that is not one is refused, even with a consistent hash
+    meta["physics"] = {"inplane_force": "yes", "n_stations": 12}
+    (d / "model.json").write_text(json.dumps(meta))
+    _rehash(d)
+    with pytest.raises(ModelFileError, match="physics"):
+        load_model(d)
 
 
 def test_bad_model_files_are_refused(tmp_path, default_model, data):
