@@ -31,7 +31,7 @@ import numpy as np
 
 import vtol_aero  # noqa: F401  (float64)
 from trim import TrimModel
-from trim.transition import transition
+from trim.transition import PITCH_PENALTIES, transition
 
 
 def main():
@@ -44,7 +44,13 @@ def main():
     ap.add_argument("--cache", default=str(Path(__file__).parent / ".transition_models"))
     ap.add_argument("--guess", default="ramp", choices=["ramp", "corridor"])
     ap.add_argument("--no-lowfi", action="store_true")
+    ap.add_argument("--inplane", action="store_true",
+                    help="also the low-fidelity model with the rotors' in-plane force")
+    ap.add_argument("--pitch-penalty", default=str(PITCH_PENALTIES[0]),
+                    help="the pitch balance's elastic weight, or 'none' for a hard equality "
+                         "(the form before 2026-12-15)")
     args = ap.parse_args()
+    pitch = None if args.pitch_penalty.lower() == "none" else float(args.pitch_penalty)
     nodes = [int(n) for n in args.nodes.split(",")]
     folders = args.models
     if folders is None:
@@ -57,7 +63,8 @@ def main():
                 cli(["train", "--model", "piml-a", "--data", "trim", "--seed", str(s), "--out",
                      str(out), "--quiet", "--force"])
             folders.append(str(out))
-    models = ([] if args.no_lowfi else [("lowfi", TrimModel.lowfi())]) + [
+    models = ([] if args.no_lowfi else [("lowfi", TrimModel.lowfi())]) + (
+        [("lowfi+inplane", TrimModel.lowfi(inplane_force=True))] if args.inplane else []) + [
         (Path(f).name, TrimModel.load(f)) for f in folders]
     rows = []
     print(f"{'model':22s} {'nodes':>5s} {'status':>8s} {'iter':>5s} {'wall s':>7s} "
@@ -74,7 +81,7 @@ def main():
         for n in nodes:
             t0 = time.perf_counter()
             r = transition(model, v_final=args.final_speed, nodes=n, corridor=corr,
-                           progress=False)
+                           progress=False, pitch_penalty=pitch)
             wall = time.perf_counter() - t0
             rows.append((name, n, r.status, wall))
             tm = r.extra.get("timing", {})
@@ -88,14 +95,15 @@ def main():
     print()
     print(f"{'nodes':>5s} {'optimal (surrogates)':>22s} {'lowfi':>8s} {'median wall s':>14s}")
     for n in nodes:
-        sur = [r for r in rows if r[1] == n and r[0] != "lowfi"]
+        sur = [r for r in rows if r[1] == n and not r[0].startswith("lowfi")]
         low = [r for r in rows if r[1] == n and r[0] == "lowfi"]
         ok = sum(r[2] == "optimal" for r in sur)
         print(f"{n:5d} {f'{ok} of {len(sur)}':>22s} "
               f"{(low[0][2] if low else '-'):>8s} "
               f"{np.median([r[3] for r in rows if r[1] == n]):14.1f}")
     print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores; guess "
-          f"{args.guess}, final speed {args.final_speed:g} m/s")
+          f"{args.guess}, final speed {args.final_speed:g} m/s, pitch penalty "
+          f"{args.pitch_penalty}")
 
 
 if __name__ == "__main__":

@@ -255,16 +255,66 @@ def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constrain
     assert r.duration_s > 30.0 / (0.3 * G) - 1e-6
 
 
+def test_elastic_pitch_balance_is_exact_where_a_trim_exists():
+    # the exact-penalty property: where every node can balance in pitch, the elastic form's
+    # optimum is the hard equality's (an independent formulation of the same problem)
+    from conftest import BOX, OUT, toy
+
+    from trim import transition
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    hard = transition(model, v_final=30.0, nodes=16, coarse_nodes=None, pitch_penalty=None)
+    soft = transition(model, v_final=30.0, nodes=16, coarse_nodes=None)
+    assert hard.ok and soft.ok, (hard.message, soft.message)
+    assert soft.pitch_residual < 1e-6 and "pitch_stages" not in soft.extra
+    assert soft.energy_J == pytest.approx(hard.energy_J, rel=1e-5)
+    assert soft.duration_s == pytest.approx(hard.duration_s, rel=1e-4)
+
+
+def test_a_pitch_balance_out_of_reach_is_reported_where_it_fails():
+    # the analytic aircraft with a nose-up Cm0 of 0.6: in flight its Cm = q S (0.6 - 0.6 alpha +
+    # 1.2 elevator) / (q_ref S) cannot reach zero inside the box (at alpha +15 deg and elevator
+    # -15 deg it is still 0.6 - 1.8 x 0.262 = 0.13 of q S), while in hover (q = 0) it vanishes
+    from conftest import BOX, OUT, toy
+
+    from trim import transition
+
+    ac = vtol_aero.load_aircraft("default")
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.6, power=1.0), OUT,
+                      dict(BOX), ac)
+    r = transition(model, v_final=30.0, nodes=10)
+    assert r.status == "infeasible" and not r.ok
+    assert [d["pitch_penalty"] for d in r.extra["pitch_stages"]] == [100.0, 1e4]
+    # the residual recomputed here from the toy's formula (cg at the reference point)
+    assert np.allclose(ac.reference.point, ac.mass.cg)
+    q = 0.5 * 1.225 * r.inputs[:, 0] ** 2
+    moment = q * 0.9 * (0.6 - 0.6 * np.radians(r.inputs[:, 1]) + 1.2 * np.radians(r.inputs[:, 6]))
+    pitch = np.abs(moment * ac.reference.chord) / (ac.weight * ac.reference.chord)
+    assert r.pitch_residual == pytest.approx(pitch.max(), rel=1e-9)
+    # least violation: where it fails, the elevator sits at its nose-down limit, and the
+    # message names the nodes, the moment and that limit
+    flying = r.inputs[:, 0] > 1.0
+    assert np.all(pitch[flying] > 1e-3) and np.all(r.inputs[flying, 6] < -15.0 + 1e-3)
+    assert f"{int(flying.sum())} of 10 nodes" in r.message
+    assert "elevator at -15.0 deg" in r.message and "% of W c" in r.message
+
+
 def test_transition_by_mesh_refinement_reaches_the_direct_optimum(monkeypatch):
     # coarse nodes first, the optimum interpolated to the fine nodes: the same problem as the
     # direct solve (so the same optimum on this smooth aircraft) and an honest record of its
-    # stages; a solve started at an optimum stays there; IPOPT options it refuses are named
+    # stages; a solve started at an optimum stays there; IPOPT options it refuses are named.
+    # With the pitch balance a hard equality: in the default elastic form the coarse stage ends
+    # in a neighbouring local optimum of this aircraft (36.78 against 36.74 kJ, 14.4 against
+    # 16.9 s), so "the same optimum" would not be the claim to check
+    import functools
     import sys
 
     from conftest import BOX, OUT, toy
 
     from trim import transition
 
+    transition = functools.partial(transition, pitch_penalty=None)
     model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
                       dict(BOX), vtol_aero.load_aircraft("default"))
     direct = transition(model, v_final=30.0, nodes=16, coarse_nodes=None)
@@ -381,19 +431,24 @@ def test_trim_sensitivity_of_the_low_fidelity_model_matches_two_trims(lowfi):
 
 
 @pytest.mark.slow  # the fast tier solves the same NLP on an analytic aircraft (above)
-def test_transition_satisfies_dynamics_and_constraints(lowfi):
+def test_transition_satisfies_dynamics_and_constraints():
+    # the low-fidelity model with the rotors' in-plane force: the case that stalled with the
+    # pitch balance as a hard equality (1500 iterations, 107 s, docs/blown_wing.md; 47 and 2 s
+    # elastic), because the hover rotors' force pitches the nose up where the elevator has no
+    # dynamic pressure. (The default model's transition runs in the CLI test below.)
     from trim import transition
 
-    r = transition(lowfi, v_final=30.0, nodes=14)
+    r = transition(TrimModel.lowfi(inplane_force=True), v_final=20.0, nodes=10)
     assert r.ok, r.message
+    assert r.pitch_residual < 1e-5  # the moment about the cg, recomputed by the model [W c]
     assert r.defects < 1e-5  # trapezoidal dynamics recomputed by the model, m/s
     assert r.max_accel_g <= 0.3 + 1e-6
-    assert abs(r.u[0]) < 1e-9 and abs(r.u[-1] - 30.0) < 1e-6
+    assert abs(r.u[0]) < 1e-9 and abs(r.u[-1] - 20.0) < 1e-6
     assert np.all(np.abs(r.h) <= 2.0 + 1e-6)  # altitude band
     assert r.inputs[-1, 7] < 1e-6  # hover rotors stopped at the end
     tilt_rate = np.abs(np.diff(r.inputs[:, 4])) / np.diff(r.time)
     assert np.all(tilt_rate <= 15.0 + 1e-6)
-    assert r.energy_J > 0 and r.duration_s > 30.0 / (0.3 * G) - 1e-6  # at most 0.3 g on average
+    assert r.energy_J > 0 and r.duration_s > 20.0 / (0.3 * G) - 1e-6  # at most 0.3 g on average
 
 
 @pytest.mark.slow

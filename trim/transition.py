@@ -54,6 +54,10 @@ DIRECT_MAX_ITER = 300
 # default PIML-A seeds at 60 nodes from their 20-node optima: 103 -> 51 and 456 (not converged)
 # -> 118 iterations
 START_OPTIONS = {"mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}
+# the pitch balance's exact-penalty (elastic) weights, per node on the objective's scale: the
+# first for every solve, the second once from its result where the first leaves a residual
+PITCH_PENALTIES = (100.0, 1e4)
+PITCH_TOL = 1e-5  # largest pitching moment about the cg that counts as balanced [W c]
 
 
 @dataclass
@@ -74,6 +78,8 @@ class TransitionResult:
     defects: float = float("nan")  # largest dynamics residual, recomputed outside the optimiser
     max_accel_g: float = float("nan")
     extra: dict = field(default_factory=dict)
+    # largest pitching moment about the cg over the nodes, recomputed by the model [W c]
+    pitch_residual: float = float("nan")
 
     @property
     def ok(self) -> bool:
@@ -172,7 +178,8 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                corridor=None, max_time_s: float | None = None,
                ipopt_options: dict | None = None, progress: bool = True,
                coarse_nodes: int | None = COARSE_NODES,
-               start: TransitionResult | None = None) -> TransitionResult:
+               start: TransitionResult | None = None,
+               pitch_penalty: float | None = PITCH_PENALTIES[0]) -> TransitionResult:
     """Optimal transition from hover to level flight at ``v_final`` [m/s].
 
     ``corridor`` (a :class:`~trim.corridor_map.CorridorResult` of the same model) gives the initial
@@ -188,9 +195,19 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     records each stage. ``coarse_nodes=None`` solves the full problem once, with IPOPT's
     iteration limit.
 
+    The pitch balance about the cg is elastic: each node's moment may exceed zero by a slack
+    that the objective charges ``pitch_penalty`` per unit of W c (an exact penalty: where the
+    weight exceeds the balance's multipliers, a schedule that trims in pitch is the same
+    optimum). Where a residual above :data:`PITCH_TOL` is left, the problem is solved again from
+    the same start with the weight of ``PITCH_PENALTIES[-1]``; a residual left after that comes
+    back as ``infeasible``, naming the nodes and the controls at their limits, with the
+    least-violation schedule. ``pitch_penalty=None`` poses the balance as a hard equality
+    instead (the form that stalled on the in-plane force's moment, docs/blown_wing.md).
+
     ``max_time_s`` caps IPOPT's wall time (over all the solves); a solve that reaches it comes
     back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to IPOPT over the
     defaults (e.g. ``{"max_iter": 3000}``)."""
+    call = dict(locals())  # this call's arguments (a re-solve at a larger pitch penalty)
     if objective not in ("energy", "time", "mix"):
         raise ValueError(f"transition: objective {objective!r}; expected 'energy', 'time' or "
                          "'mix'.")
@@ -205,7 +222,8 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
         kw = dict(v_final=v_final, objective=objective, time_weight=time_weight,
                   max_accel_g=max_accel_g, tilt_rate_deg_s=tilt_rate_deg_s,
                   altitude_band_m=altitude_band_m, duration_bounds=duration_bounds,
-                  hessian=hessian, progress=progress, coarse_nodes=None)
+                  hessian=hessian, progress=progress, coarse_nodes=None,
+                  pitch_penalty=pitch_penalty)
         t_begin = time.perf_counter()
 
         def left():  # IPOPT seconds left of max_time_s (None: no cap)
@@ -275,7 +293,14 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     for i in range(4):
         opti.subject_to((st[i][1:] - st[i][:-1]) / sc[i]
                         == dt / 2 * (rates[i][1:] + rates[i][:-1]) / sc[i])
-    opti.subject_to(m_cg == 0)
+    if pitch_penalty is None:
+        opti.subject_to(m_cg == 0)
+        pitch_cost = 0.0
+    else:
+        s_pitch = opti.variable(1, n)
+        opti.subject_to(opti.bounded(-s_pitch, m_cg, s_pitch))
+        opti.subject_to(s_pitch >= 0)
+        pitch_cost = float(pitch_penalty) * ca.sum2(s_pitch) / n
     opti.subject_to((du**2 + dw**2) / G**2 <= max_accel_g**2)
     tilt_rate = (ctl[2][1:] - ctl[2][:-1]) / dt
     opti.subject_to(opti.bounded(-tilt_rate_deg_s, tilt_rate, tilt_rate_deg_s))
@@ -303,7 +328,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     else:
         J = energy / e_ref + time_weight * T / t_ref
     reg = 1e-4 * ca.sumsqr(U[:, 1:] - U[:, :-1])
-    opti.minimize(J + reg)
+    opti.minimize(J + reg + pitch_cost)
     # initial guess: a constant-acceleration ramp at the trimmed controls
     t_guess = min(max(v_final / (0.4 * max_accel_g * G), duration_bounds[0]), duration_bounds[1])
     t_g = time.perf_counter()
@@ -379,13 +404,61 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     defect = max(
         np.max(np.abs(np.diff(Sv[0]) - h_step / 2 * (a_u[1:] + a_u[:-1]))),
         np.max(np.abs(np.diff(Sv[1]) - h_step / 2 * (a_w[1:] + a_w[:-1]))))
+    al = np.radians(inp[:, 1])
+    pitch = np.abs(oi["Cm"] * qs * r.chord + dcg[2] * (-L * np.sin(al) + D * np.cos(al))
+                   - dcg[0] * (L * np.cos(al) + D * np.sin(al))) / (w_n * r.chord)
     p = oi["power"]
     energy_v = float(h_step / 2 * np.sum(p[1:] + p[:-1]))
     status = "optimal" if ok else "failed"
     msg = (f"{status}: IPOPT {stats.get('return_status')} after {stats.get('iter_count')} "
            f"iterations; {Tn:.1f} s, {energy_v / 1000:.1f} kJ; largest dynamics defect "
            f"{defect:.2e} m/s")
-    return TransitionResult(status, msg, np.linspace(0, Tn, n), Sv[0], Sv[1], Sv[2], Sv[3], inp,
-                            p, energy_v, Tn, int(stats.get("iter_count", 0)), dt_solve,
-                            float(defect), float(np.max(np.hypot(a_u, a_w)) / G),
-                            extra={"timing": timing})
+    res = TransitionResult(status, msg, np.linspace(0, Tn, n), Sv[0], Sv[1], Sv[2], Sv[3], inp,
+                           p, energy_v, Tn, int(stats.get("iter_count", 0)), dt_solve,
+                           float(defect), float(np.max(np.hypot(a_u, a_w)) / G),
+                           extra={"timing": timing}, pitch_residual=float(np.max(pitch)))
+    if not ok or pitch_penalty is None or res.pitch_residual <= PITCH_TOL:
+        return res
+    if pitch_penalty < PITCH_PENALTIES[-1]:
+        left = None if max_time_s is None else max_time_s - dt_solve
+        if left is None or left > 1.0:
+            # from this solve's own start, not from its result: a least-cost compromise at the
+            # low weight can sit where the balance cannot be restored nearby (one of ten
+            # default PIML-A seeds at 40 and 60 nodes: "infeasible" from there, optimal in 92
+            # iterations from the guess)
+            again = transition(**{**call, "pitch_penalty": PITCH_PENALTIES[-1],
+                                  "coarse_nodes": None, "max_time_s": left})
+            again.iterations += res.iterations
+            again.solve_time_s += res.solve_time_s
+            again.extra["pitch_stages"] = [
+                {"pitch_penalty": pitch_penalty, "iterations": res.iterations,
+                 "pitch_residual": res.pitch_residual},
+                {"pitch_penalty": PITCH_PENALTIES[-1], "iterations": again.iterations
+                 - res.iterations, "pitch_residual": again.pitch_residual}]
+            return again
+    res.status = "infeasible"
+    res.message = _pitch_message(model, res, pitch) + " " + msg.split(": ", 1)[1]
+    return res
+
+
+def _pitch_message(model: TrimModel, res: TransitionResult, pitch) -> str:
+    """Where the least-violation schedule leaves the pitch balance, and what is at its limits."""
+    bad = np.flatnonzero(pitch > PITCH_TOL)
+    k = int(np.argmax(pitch))
+    lo, hi = model.lo, model.hi
+    names = {1: ("alpha", " deg"), 2: ("tilt-rotor RPM", ""), 4: ("tilt", " deg"),
+             6: ("elevator", " deg"), 7: ("hover-rotor RPM", "")}
+    limits = [f"{name} at {res.inputs[k, i]:.0f}" if not unit else
+              f"{name} at {res.inputs[k, i]:+.1f}{unit}"
+              for i, (name, unit) in names.items()
+              if hi[i] > lo[i] and min(res.inputs[k, i] - lo[i], hi[i] - res.inputs[k, i])
+              <= 1e-4 * (hi[i] - lo[i])]
+    shown = bad[:6]
+    where = ", ".join(f"{res.time[j]:.1f} s ({res.inputs[j, 0]:.1f} m/s)" for j in shown)
+    return (f"infeasible: the pitch balance cannot be held at {len(bad)} of {len(pitch)} nodes "
+            f"(t = {where}{', ...' if len(bad) > len(shown) else ''}): the moment about the cg "
+            f"is up to {100 * pitch[k]:.2g} % of W c, at {res.time[k]:.1f} s"
+            + (f", with {', '.join(limits)} (box limits)" if limits else "")
+            + ". This is the least-violation schedule. Fix: move the cg, give the model more "
+            "pitch authority (a wider elevator or alpha range in its trusted box), or lower "
+            "--max-accel-g.")

@@ -721,6 +721,7 @@ def cmd_transition(args) -> int:
                           "duration_s": _num(res.duration_s), "energy_J": _num(res.energy_J),
                           "max_accel_g": _num(res.max_accel_g),
                           "dynamics_defect_mps": _num(res.defects),
+                          "pitch_residual_Wc": _num(res.pitch_residual),
                           "solve_time_s": res.solve_time_s,
                           "verification": json.loads(ver.to_json()) if ver else None}, indent=2))
     else:
