@@ -308,8 +308,7 @@ class LowFidelityModel(eqx.Module):
             v_on = jnp.broadcast_to(u_inf, vl.center.shape)
             if self.n_rotors:
                 v_axial = -axes @ u_inf
-                v_on = v_on + slipstream_velocity(vl.center, self.hub, axes, self.radius, v_axial,
-                                                  rotors.va, rotors.vt, self.spin)
+                v_on = v_on + self._slipstreams(vl.center, axes, v_axial, rotors)
             v_cp = v_mid = v_on
             v_strip = jax.ops.segment_sum(vl.panel_weight[:, None] * v_on, vl.strip,
                                           num_segments=vl.n_strips)
@@ -354,6 +353,21 @@ class LowFidelityModel(eqx.Module):
             rotor_power=rotor_power, rotors=rotors, strip_cl=strip_cl, cl_max_ratio=cl_ratio,
             strip_speed=strip_speed,
         )
+
+    def _slipstreams(self, points, axes, v_axial, rotors: RotorState):
+        """The rotors' slipstream velocities at ``points``, summed. Rotors that do not tilt are
+        given their fixed axes (constants), so a derivative carries no tangent through their
+        tubes' geometry (distances along and across the axis, contraction): JAX drops the
+        derivatives of constants. The same values as one call over every rotor."""
+        tilts = np.array([r.tilts for r in self.aircraft.rotors], dtype=bool)
+        groups = [(np.flatnonzero(tilts), axes), (np.flatnonzero(~tilts), self.axis0)]
+        v = 0.0
+        for idx, ax in groups:
+            if idx.size:
+                v = v + slipstream_velocity(points, self.hub[idx], ax[idx], self.radius[idx],
+                                            v_axial[idx], rotors.va[idx], rotors.vt[idx],
+                                            self.spin[idx])
+        return v
 
     def _lattice_velocity(self, gamma, points):
         """Velocity (M, 3) the lattice's horseshoes of strength ``gamma`` induce at ``points``
