@@ -38,7 +38,7 @@ import numpy as np
 from vtol_aero.files import write_text
 
 from .model import TrimModel
-from .trim_point import solve_trim
+from .trim_point import mass_properties, solve_trim, trim_residuals
 
 __all__ = ["TransitionResult", "transition"]
 
@@ -54,8 +54,9 @@ DIRECT_MAX_ITER = 300
 # default PIML-A seeds at 60 nodes from their 20-node optima: 103 -> 51 and 456 (not converged)
 # -> 118 iterations
 START_OPTIONS = {"mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}
-# the pitch balance's exact-penalty (elastic) weights, per node on the objective's scale: the
-# first for every solve, the second once from its result where the first leaves a residual
+# the pitch balance's exact-penalty (elastic) weights, per unit of W c averaged over the nodes,
+# on the objective's scale: the first for every solve, the second once more from the same start
+# where the first leaves a residual above PITCH_TOL
 PITCH_PENALTIES = (100.0, 1e4)
 PITCH_TOL = 1e-5  # largest pitching moment about the cg that counts as balanced [W c]
 
@@ -404,9 +405,10 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     defect = max(
         np.max(np.abs(np.diff(Sv[0]) - h_step / 2 * (a_u[1:] + a_u[:-1]))),
         np.max(np.abs(np.diff(Sv[1]) - h_step / 2 * (a_w[1:] + a_w[:-1]))))
-    al = np.radians(inp[:, 1])
-    pitch = np.abs(oi["Cm"] * qs * r.chord + dcg[2] * (-L * np.sin(al) + D * np.cos(al))
-                   - dcg[0] * (L * np.cos(al) + D * np.sin(al))) / (w_n * r.chord)
+    # the pitch balance at each node, by the trim equations' own residual (trim.trim_point)
+    props = mass_properties(ac)
+    pitch = np.abs([trim_residuals(ac, dict(zip(model.outputs, outs[k])), inp[k], 0.0,
+                                   props)["pitching moment"] for k in range(n)])
     p = oi["power"]
     energy_v = float(h_step / 2 * np.sum(p[1:] + p[:-1]))
     status = "optimal" if ok else "failed"
