@@ -2,13 +2,16 @@
 
     python benchmarks/bench_transition.py [--seeds 10] [--nodes 20,40,60] [--final-speed 35]
                                           [--models DIR ...] [--cache DIR] [--guess ramp]
+                                          [--inplane] [--pitch-penalty 100|none]
 
 Trains default-config PIML-A (``vtol-aero train --model piml-a --data trim``, seeds 0 .. N-1) on
 the bundled trim data, or takes saved model folders (``--models``), then solves the
 minimum-energy transition to ``--final-speed`` with the default settings of
 ``trim.transition`` at each node count (a full solve, and mesh refinement from 20 nodes where it
 does not converge in 300 iterations: the ``stages`` column), for each model and for the
-low-fidelity model. Trained
+low-fidelity model (``--inplane``: and the low-fidelity model with the rotors' in-plane force;
+``--pitch-penalty none``: the pitch balance as a hard equality, the form before 2026-12-15).
+Trained
 models are kept in ``--cache`` (default ``benchmarks/.transition_models``) and reused on a rerun.
 
 Targets (issue 13, 2-core CPU): optimal for 10 of 10 seeds and for the low-fidelity model at
