@@ -16,7 +16,7 @@ from vtol_aero.paper import OUTPUTS, PAPER_INPUTS, paper_function
 
 from .bridge import ParamBox, jax_function
 
-__all__ = ["TrimModel", "LOWFI_BOX"]
+__all__ = ["TrimModel", "LOWFI_BOX", "LOWFI_MODELS"]
 
 # where the low-fidelity model may be used: the paper's box, any tilt-rotor RPM up to 10000, hover
 # rotors from stopped to 6000 RPM
@@ -34,6 +34,11 @@ class _EnsembleMean:
 
     def __call__(self, x):
         return sum(m(x) for m in self.members) / len(self.members)
+
+
+# the names of the physics itself (what TrimModel.lowfi names its models): the paper's
+# low-fidelity model, and the same with the rotors' in-plane force (docs/blown_wing.md)
+LOWFI_MODELS = ("lowfi", "lowfi+inplane")
 
 
 @dataclass(eq=False)
@@ -112,6 +117,13 @@ class TrimModel:
     @property
     def hi(self) -> np.ndarray:
         return np.array([self.box[k][1] for k in PAPER_INPUTS])
+
+    @staticmethod
+    def named(name: str, aircraft="default") -> TrimModel:
+        """The physics by the name a command line gives it (one of :data:`LOWFI_MODELS`)."""
+        if name not in LOWFI_MODELS:
+            raise ValueError(f"model {name!r}: expected one of {list(LOWFI_MODELS)}.")
+        return TrimModel.lowfi(aircraft, inplane_force=name == "lowfi+inplane")
 
     @staticmethod
     def lowfi(aircraft="default", inplane_force: bool = False) -> TrimModel:

@@ -27,6 +27,8 @@ from vtol_aero.variants import (
     trim_parameter,
 )
 
+from .model import LOWFI_MODELS
+
 __all__ = ["sweep", "plot_sweep", "check_grid", "rows_to_csv", "slope_column", "SWEEP_PARAMETERS",
            "ROW_FIELDS"]
 
@@ -47,7 +49,6 @@ def _parameters(row: dict) -> list[str]:
     return [k for k in row if k not in ROW_FIELDS and not k.startswith(_SLOPE)]
 
 
-LOWFI = ("lowfi", "lowfi+inplane")  # the physics itself (the latter with the in-plane force)
 _CACHE: dict = {}  # per process: (model spec, aircraft, changes) -> TrimModel, compiled once
 
 
@@ -68,7 +69,7 @@ def check_grid(grid: dict, model: str = "lowfi", aircraft: str = "default") -> d
             raise ValueError(f"sweep: parameter {path!r} has values {list(values)!r}; expected "
                              "a non-empty list of finite numbers.")
         base[path] = design_value(data, path)  # DesignPathError (a ValueError) names the fix
-        if model not in LOWFI and trim_parameter(path) is None:
+        if model not in LOWFI_MODELS and trim_parameter(path) is None:
             raise DesignPathError(
                 f"sweep: parameter {path!r} changes the aircraft, and the model {model!r} is a "
                 "surrogate trained on one aircraft: it does not know geometry. Fix: sweep it with "
@@ -88,9 +89,8 @@ def _model(spec: str, aircraft: str, changes: tuple):
 
     key = (spec, aircraft, changes)
     if key not in _CACHE:
-        if spec in LOWFI:
-            _CACHE[key] = TrimModel.lowfi(aircraft_variant(aircraft, dict(changes)),
-                                          inplane_force=spec == "lowfi+inplane")
+        if spec in LOWFI_MODELS:
+            _CACHE[key] = TrimModel.named(spec, aircraft_variant(aircraft, dict(changes)))
         else:
             if changes:
                 raise ValueError(f"{[c[0] for c in changes]} need the low-fidelity model (a "
@@ -128,7 +128,7 @@ def _point(job: dict) -> list[dict]:
         slopes = [k for k in point if job.get("slopes") and trim_parameter(k) is not None]
         # with the low-fidelity model, a surface's span, chord or twist too: the derivative at
         # this variant, per unit of the swept (absolute) value
-        geometric = [k for k in point if job.get("slopes") and job["model"] in LOWFI
+        geometric = [k for k in point if job.get("slopes") and job["model"] in LOWFI_MODELS
                      and geometric_parameter(k) is not None]
         for v in job["speeds"]:
             r = solve_trim(model, float(v), job["gamma"], mass=mass, cg=cg)

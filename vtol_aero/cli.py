@@ -430,9 +430,7 @@ def cmd_evaluate_model(args) -> int:
     return 0
 
 
-# --model names of the physics itself: the paper's low-fidelity model, and the same with the
-# rotors' in-plane force (docs/blown_wing.md)
-LOWFI_MODELS = ("lowfi", "lowfi+inplane")
+# --model: trim.model.LOWFI_MODELS (the physics itself) or a folder
 MODEL_HELP = ("'lowfi', 'lowfi+inplane' (with the rotors' in-plane force) or a saved model "
               "folder")
 
@@ -440,10 +438,11 @@ MODEL_HELP = ("'lowfi', 'lowfi+inplane' (with the rotors' in-plane force) or a s
 def _trim_model(args, name=None):
     """The model of --model (or ``name``): 'lowfi', 'lowfi+inplane' or a saved model's folder."""
     from trim import TrimModel
+    from trim.model import LOWFI_MODELS
 
     name = args.model if name is None else name
     if name in LOWFI_MODELS:
-        return TrimModel.lowfi(args.aircraft, inplane_force=name == "lowfi+inplane")
+        return TrimModel.named(name, args.aircraft)
     return TrimModel.load(name, None if args.aircraft == "default" else args.aircraft)
 
 
@@ -782,6 +781,7 @@ def cmd_verify(args) -> int:
 def cmd_refine(args) -> int:
     from pathlib import Path
 
+    from trim.model import LOWFI_MODELS
     from trim.refine import CHECKPOINT, refine, write_result
 
     from .data import load_dataset
