@@ -24,6 +24,16 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its config
     os.environ["VTOL_AERO_TESTS_OWN_CACHE"] = _CACHE  # the process that made it removes it
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
+# The suite is compile-bound (XLA's compiles were 60 % of its time): its programs are compiled
+# with LLVM's optimisations off, which cuts compile time by a third and the suite's time by a
+# quarter (684 -> 520 s on 2 cores), while running the compiled code somewhat slower. The
+# arithmetic is the same IEEE arithmetic either way (XLA's CPU backend does not use fast-math);
+# test_model.py checks it against a program compiled at XLA's default level, which the
+# benchmarks and every user run. An XLA_FLAGS that already names a level is left as it is.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402

@@ -1,6 +1,11 @@
 """The whole low-fidelity model: symmetry, gradients over the envelope, the default aircraft's
 hover / cruise / stability conditions (issue 2, section 3), and input validation."""
 
+import json
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,14 +53,61 @@ def test_mirrored_inputs_flip_lateral_loads(default_model):
     np.testing.assert_allclose(cb[[2, 3, 5]], -ca[[2, 3, 5]], rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("where", [  # one point in the fast tier, the others in the slow one
-    pytest.param(w, marks=() if w == "transition" else pytest.mark.slow) for w in POINTS])
-def test_gradients_of_every_output_match_finite_differences(default_model, where):
-    f = paper_function(default_model)  # CL CD CY Cl Cm Cn (on q_ref) and power
-    x0 = np.array(POINTS[where])
-    g = jax.jit(lambda z: f(x0 + SCALE * z) * jnp.array([1, 10, 1, 1, 1, 1, 1e-3]))
-    check_grads(g, (jnp.zeros(8),), order=1, modes=("fwd", "rev"), atol=2e-5, rtol=2e-4,
-                eps=1e-5)
+_SCALED = {}
+
+
+def _check_gradients(model, where):
+    """JAX's forward and reverse derivatives of every output against central differences
+    (jax.test_util.check_grads) at the point ``where``. The point is an argument of the compiled
+    function, so every point shares its programs (in this process, and through the persistent
+    compilation cache in the others)."""
+    if id(model) not in _SCALED:
+        f = paper_function(model)  # CL CD CY Cl Cm Cn (on q_ref) and power
+        _SCALED[id(model)] = jax.jit(
+            lambda z, x0: f(x0 + SCALE * z) * jnp.array([1, 10, 1, 1, 1, 1, 1e-3]))
+    g, x0 = _SCALED[id(model)], jnp.asarray(POINTS[where])
+    check_grads(lambda z: g(z, x0), (jnp.zeros(8),), order=1, modes=("fwd", "rev"), atol=2e-5,
+                rtol=2e-4, eps=1e-5)
+
+
+def test_gradients_of_every_output_match_finite_differences_in_transition(default_model):
+    _check_gradients(default_model, "transition")
+
+
+@pytest.mark.slow
+def test_gradients_of_every_output_match_finite_differences_in_hover_and_cruise(default_model):
+    for where in ("hover", "cruise"):
+        _check_gradients(default_model, where)
+
+
+_AT_POINTS = """
+import json, sys
+import jax, numpy as np
+import vtol_aero
+from vtol_aero.paper import paper_function
+f = paper_function(vtol_aero.LowFidelityModel("default"))
+x = np.array(json.loads(sys.argv[1]))
+y, j = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))(x)
+print(json.dumps({"y": np.asarray(y).tolist(), "jac": np.asarray(j).tolist(),
+                  "flags": __import__("os").environ.get("XLA_FLAGS", "")}))
+"""
+
+
+@pytest.mark.slow
+def test_the_suites_unoptimised_compiles_give_the_default_compiles_numbers():
+    # conftest.py compiles this suite's programs with LLVM's optimisations off; users and the
+    # benchmarks run XLA's default level. The model's values and Jacobians at three points, from
+    # a process at each level, agree to round-off.
+    x = json.dumps(list(POINTS.values()))
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", _AT_POINTS, x], env=e, check=True,
+                                      capture_output=True, text=True, timeout=300).stdout)
+            for e in (os.environ, env)]
+    assert "xla_backend_optimization_level=0" in runs[0]["flags"] and not runs[1]["flags"]
+    for k in ("y", "jac"):
+        a, b = (np.array(r[k]) for r in runs)
+        assert np.all(np.isfinite(a))
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
 
 
 @pytest.mark.slow
