@@ -26,10 +26,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its config
 
 # The suite is compile-bound (XLA's compiles were 60 % of its time): its programs are compiled
 # with LLVM's optimisations off, which cuts compile time by a third and the suite's time by a
-# quarter (684 -> 520 s on 2 cores), while running the compiled code somewhat slower. The
-# arithmetic is the same IEEE arithmetic either way (XLA's CPU backend does not use fast-math);
-# test_model.py checks it against a program compiled at XLA's default level, which the
-# benchmarks and every user run. An XLA_FLAGS that already names a level is left as it is.
+# quarter (684 -> 514 s on 2 cores), while running the compiled code somewhat slower. The level
+# changes how LLVM optimises the machine code, not the operations XLA asks for; a slow test in
+# test_model.py checks that the model's values and Jacobians agree to round-off with a program
+# compiled at XLA's default level, which the benchmarks and every user run. An XLA_FLAGS that
+# already names a level is left as it is.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_backend_optimization_level=0").strip()
