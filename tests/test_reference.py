@@ -1,6 +1,7 @@
 """The reference model differs from the low-fidelity one where the physics says it should, and
 meets the analytic limits of what it adds (issue 3, section 1)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -44,6 +45,15 @@ def test_glauert_inflow_limits():
     assert float(_glauert_inflow(t, 0.0, 0.0)) == pytest.approx(np.sqrt(t), rel=1e-6)
     v = float(_glauert_inflow(t, 0.0, 40.0))
     assert v == pytest.approx(t / 40.0, rel=0.01)
+    # its derivative (a bisection's result, differentiated implicitly): in hover
+    # dv/dT' = 1 / (2 sqrt T') analytically, and elsewhere the central difference
+    assert float(jax.grad(_glauert_inflow)(t, 0.0, 0.0)) == pytest.approx(0.5 / np.sqrt(t),
+                                                                           rel=1e-6)
+    args, h = (t, 5.0, 10.0), 1e-5
+    for i, g in enumerate(jax.grad(_glauert_inflow, argnums=(0, 1, 2))(*args)):
+        up, dn = ([a + d * h * (j == i) for j, a in enumerate(args)] for d in (1, -1))
+        fd = (float(_glauert_inflow(*up)) - float(_glauert_inflow(*dn))) / (2 * h)
+        assert float(g) == pytest.approx(fd, rel=1e-5), i
 
 
 def test_plain_wing_lift_follows_lifting_line_with_viscous_slope():
@@ -104,3 +114,30 @@ def test_reference_differs_from_lowfi_in_cruise_by_paper_sized_amounts(ref, defa
     cl_lf = float(default_model.evaluate(**kw).coefficients[0])
     assert 0.02 < abs(cl_ref - cl_lf) / cl_lf < 0.15
     assert float(diag.decamber_residual) < 1e-6
+
+
+# States whose 40 relaxed decambering steps alone (the coupling's only iteration before
+# 2026-12-15) left a strip-lift mismatch of 0.08-0.11, above the 0.05 a dataset row may keep:
+# wings at 13-15 deg, partly stalled, in the tilt rotors' slipstreams
+STALLED = [[20.4, 14.8, 5855.0, 5855.0, 3.5, 3.5, -0.3, 830.7],
+           [23.1, 13.4, 8047.6, 8047.6, 38.7, 38.7, -8.3, 197.1]]
+
+
+@pytest.mark.slow
+def test_decambering_converges_on_stalled_wings_and_its_derivative_is_the_implicit_one(ref):
+    from vtol_aero.paper import paper_operating_point
+
+    def outputs(x):  # CL, CD, Cm on q_ref, and the largest strip-lift mismatch
+        loads, diag = ref(paper_operating_point(ref.lowfi, x))
+        return loads.coefficients_ref[jnp.array([0, 1, 4])], diag.decamber_residual
+
+    # one direction through alpha, the rotors' RPM and tilt and the elevator
+    t = jnp.array([0.0, 1.0, 100.0, 100.0, 1.0, 1.0, 1.0, 100.0])
+    # one compiled program: values (the primal) and the derivative along t
+    both = jax.jit(lambda x: jax.jvp(outputs, (x,), (t,)))
+    h = 1e-4
+    for x in map(jnp.array, STALLED):
+        (_, mismatch), (slope, _) = both(x)
+        assert float(mismatch) < 1e-8  # the coupling's equations hold at every strip
+        fd = (both(x + h * t)[0][0] - both(x - h * t)[0][0]) / (2 * h)  # central difference
+        np.testing.assert_allclose(slope, fd, rtol=2e-2, atol=1e-4 * float(jnp.abs(fd).max()))

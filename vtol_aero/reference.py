@@ -64,6 +64,8 @@ __all__ = ["ReferenceModel", "ReferenceDiagnostics", "section_polar_nonlinear",
 VISCOUS_SLOPE_FACTOR = 0.9  # 2-D lift-curve slope / 2 pi for NACA 24xx at Re 3e5-1e6
 _DECAMBER_ITER = 40
 _DECAMBER_RELAX = 0.5
+_DECAMBER_NEWTON = 8  # Newton steps after the relaxed ones (see _decamber)
+_DECAMBER_MAX_STEP = 0.1  # rad: the largest shift of any strip in one Newton step
 _GLAUERT_ITER = 4
 _STOPPED_OMEGA = 30.0  # rad/s: below this a rotor counts as stopped for its blades' drag
 _CF_TURBULENT = 0.074  # flat-plate skin friction 0.074 Re^-0.2 (Prandtl)
@@ -124,7 +126,11 @@ class _RotorLoads(NamedTuple):
 
 
 def _glauert_inflow(t_over_2rhoA, v_axial, mu, lo=-30.0, hi=80.0):
-    """Mean induced velocity v with v |(mu, v_axial + v)| = T / (2 rho A), by bisection."""
+    """Mean induced velocity v with v |(mu, v_axial + v)| = T / (2 rho A), by bisection.
+
+    The bisection's result is piecewise constant in the inputs, so its derivative is taken
+    implicitly instead: ``dv = -df / (df/dv)`` at the root (one Newton step's tangent; the value
+    stays the bisection's)."""
     target = t_over_2rhoA
 
     def f(v):
@@ -135,7 +141,12 @@ def _glauert_inflow(t_over_2rhoA, v_axial, mu, lo=-30.0, hi=80.0):
         m = 0.5 * (a + b)
         pos = f(m) > 0.0
         a, b = jnp.where(pos, a, m), jnp.where(pos, m, b)
-    return 0.5 * (a + b)
+    v = jax.lax.stop_gradient(0.5 * (a + b))
+    s = jax.lax.stop_gradient(jnp.sqrt(mu**2 + (v_axial + v) ** 2 + 1e-6))
+    dfdv = s + v * (v_axial + v) / s  # > 0 where the balance rises with v, as bisection needs
+    dfdv = jnp.where(jnp.abs(dfdv) > 1e-6, dfdv, 1e-6)
+    corr = -f(v) / dfdv
+    return v + corr - jax.lax.stop_gradient(corr)
 
 
 def _rotor_edgewise(p: RotorParams, omega, axis, spin, u_inf, air, n_psi: int) -> _RotorLoads:
@@ -370,32 +381,32 @@ class ReferenceModel(eqx.Module):
         q_s = 0.5 * rho * (vsn**2 + vst**2 + 1e-6)
         area = vl.strip_chord * vl.strip_width
 
-        def lattice(delta):
+        def lattice(delta, state):
+            v_on, theta, _, _, q_s = state
             gamma = solve_circulation(vl, v_on, theta + delta[vl.strip])
             f_panel, _ = panel_forces(vl, gamma, v_on, rho)
             f_strip = jax.ops.segment_sum(f_panel, vl.strip, num_segments=vl.n_strips)
             return jnp.sum(f_strip * n_s, axis=1) / (q_s * area), f_panel
 
-        def lattice_cl(delta):
-            return lattice(delta)[0]
-
-        def effective(delta, cl_v):
-            alpha_i = alpha_lin + delta - cl_v / (2 * jnp.pi)
-            return alpha_full - alpha_i, alpha_i
+        def effective(delta, cl_v, state):
+            alpha_i = state[2] + delta - cl_v / (2 * jnp.pi)
+            return state[3] - alpha_i, alpha_i
 
         def polar(alpha_e):
             return section_polar_nonlinear(alpha_e, vl.strip_cl_max, vl.strip_cd0, vl.strip_cd2,
                                            self.strip_ar)
 
-        def step(_, delta):
-            cl_v = lattice_cl(delta)
-            alpha_e, _ = effective(delta, cl_v)
-            cl_t, _ = polar(alpha_e)
-            return delta + _DECAMBER_RELAX * (cl_t - cl_v) / (2 * jnp.pi)
-
-        delta = jax.lax.fori_loop(0, _DECAMBER_ITER, step, jnp.zeros(vl.n_strips))
-        cl_v, f_panel = lattice(delta)
-        alpha_e, alpha_i = effective(delta, cl_v)
+        state = (v_on, theta, alpha_lin, alpha_full, q_s)
+        delta, jac = _decamber(lattice, effective, polar, jax.lax.stop_gradient(state),
+                               vl.n_strips)
+        # its derivative, implicitly: delta solves r(delta, state) = 0, so d delta = -J^-1 dr,
+        # with dr from the state's tangents; the value stays the solve's
+        cl_v = lattice(delta, state)[0]
+        r = polar(effective(delta, cl_v, state)[0])[0] - cl_v
+        corr = -jnp.linalg.solve(jac, r)
+        delta = delta + corr - jax.lax.stop_gradient(corr)
+        cl_v, f_panel = lattice(delta, state)
+        alpha_e, alpha_i = effective(delta, cl_v, state)
         cl, cd = polar(alpha_e)
         # residual in lift per unit span scaled to 1 m/s flow: strips in still air do not count
         q_small = 0.5 * rho
@@ -473,6 +484,56 @@ def _ref_one(model: ReferenceModel, op: OperatingPoint):
 @eqx.filter_jit
 def _ref_batch(model: ReferenceModel, op: OperatingPoint):
     return jax.vmap(model)(op)
+
+
+def _decamber(lattice, effective, polar, state, n_strips):
+    """The strips' incidence shifts ``delta`` (n_strips,) at which the lattice's section lift
+    equals the polar's at each strip's effective angle, and the residual's Jacobian there.
+
+    ``_DECAMBER_ITER`` relaxed fixed-point steps (each strip's shift moves by the lift mismatch
+    over 2 pi) give the start. Past the stall the polar's slope turns negative and that iteration
+    stalls or cycles, so Newton steps follow, on the Jacobian
+    ``J = diag(polar slope) (C / 2 pi - I) - C`` with ``C`` the lattice's strip lift per unit
+    shift (its Jacobian, taken once at the start: the lattice is nearly linear in ``delta``). Of
+    the full step, a half, a quarter and a tenth, the one that lowers the largest mismatch most
+    is kept, and none where none lowers it, so a case that had converged stays converged. Nothing
+    here carries a derivative: the caller differentiates the root implicitly with the returned
+    Jacobian."""
+
+    def lift(delta):
+        return lattice(delta, state)[0]
+
+    def mismatch(delta):
+        cl_v = lift(delta)
+        alpha_e, _ = effective(delta, cl_v, state)
+        cl_t, slope = jax.jvp(lambda a: polar(a)[0], (alpha_e,), (jnp.ones_like(alpha_e),))
+        return cl_t - cl_v, slope
+
+    def relax(_, delta):
+        return delta + _DECAMBER_RELAX * mismatch(delta)[0] / (2 * jnp.pi)
+
+    delta0 = jax.lax.fori_loop(0, _DECAMBER_ITER, relax, jnp.zeros(n_strips))
+    c_v = jax.jacfwd(lift)(delta0)
+    eye = jnp.eye(n_strips)
+
+    def jacobian(slope):
+        return slope[:, None] * (c_v / (2 * jnp.pi) - eye) - c_v
+
+    def newton(_, carry):
+        delta, r, slope = carry
+        step = jnp.linalg.solve(jacobian(slope), -r)
+        step = step * jnp.minimum(1.0, _DECAMBER_MAX_STEP / (jnp.max(jnp.abs(step)) + 1e-12))
+        best = carry
+        for frac in (1.0, 0.5, 0.25, 0.1):
+            trial = delta + frac * step
+            rt, st = mismatch(trial)
+            take = jnp.max(jnp.abs(rt)) < jnp.max(jnp.abs(best[1]))
+            best = tuple(jnp.where(take, a, b) for a, b in zip((trial, rt, st), best))
+        return best
+
+    delta, _, slope = jax.lax.fori_loop(0, _DECAMBER_NEWTON, newton,
+                                        (delta0, *mismatch(delta0)))
+    return delta, jacobian(slope)
 
 
 _RUNS: dict = {}  # (aircraft file, its sha256) -> compiled batch evaluator
