@@ -31,9 +31,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its config
 # test_model.py checks that the model's values and Jacobians agree to round-off with a program
 # compiled at XLA's default level, which the benchmarks and every user run. An XLA_FLAGS that
 # already names a level is left as it is.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_backend_optimization_level=0").strip()
+# Under xdist each process is pinned to one core (above), where splitting a module's code
+# generation into parallel parts only adds work: one part (a trim's compile 10.6-11.1 -> 9.6 s).
+_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_parallel_codegen_split_count": "1"}
+for _flag, _value in _FLAGS.items():
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --{_flag}={_value}").strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
