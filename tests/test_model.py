@@ -81,7 +81,7 @@ def test_gradients_of_every_output_match_finite_differences_in_hover_and_cruise(
 
 
 _AT_POINTS = """
-import json, sys
+import json, os, sys
 import jax, numpy as np
 import vtol_aero
 from vtol_aero.paper import paper_function
@@ -89,7 +89,7 @@ f = paper_function(vtol_aero.LowFidelityModel("default"))
 x = np.array(json.loads(sys.argv[1]))
 y, j = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))(x)
 print(json.dumps({"y": np.asarray(y).tolist(), "jac": np.asarray(j).tolist(),
-                  "flags": __import__("os").environ.get("XLA_FLAGS", "")}))
+                  "flags": os.environ.get("XLA_FLAGS", "")}))
 """
 
 
