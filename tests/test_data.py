@@ -88,9 +88,10 @@ def test_split_keeps_paper_counts_when_possible():
 @pytest.mark.slow
 def test_generate_is_a_latin_hypercube_and_reproducible():
     b = {"speed": (0.0, 40.0), "rpm_hover": (0.0, 6000.0)}
-    a = generate(6, bounds=b, seed=7, progress=False, chunk=3)
-    c = generate(6, bounds=b, seed=7, progress=False, chunk=3)
+    a = generate(6, bounds=b, seed=7, progress=False)
+    c = generate(6, bounds=b, seed=7, progress=False)
     np.testing.assert_array_equal(a.inputs, c.inputs)
+    np.testing.assert_array_equal(a.outputs, c.outputs)
     # Latin hypercube: in every input, each of the n equal strata holds exactly one sample
     lo = np.array([a.bounds[k][0] for k in PAPER_INPUTS])
     hi = np.array([a.bounds[k][1] for k in PAPER_INPUTS])

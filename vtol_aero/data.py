@@ -353,19 +353,23 @@ def _evaluate_chunk(args):
 
 
 def generate(n: int = 100, bounds: dict | None = None, seed: int = 0, aircraft="default",
-             workers: int = 1, chunk: int = 10, progress: bool = True,
+             workers: int = 1, chunk: int | None = None, progress: bool = True,
              command: str = "", train_fraction: float | None = None) -> Dataset:
     """Latin-hypercube samples over ``bounds`` evaluated by the reference model.
 
     Every drawn row is kept with a status (``ok``, ``not_converged``, ``outlier``); the usable
-    rows get a seeded train / validation split (:func:`split_usable`).
+    rows get a seeded train / validation split (:func:`split_usable`). Rows are evaluated
+    ``chunk`` at a time (default: :data:`vtol_aero.reference.CHUNK`, the oracle's).
     """
     from scipy.stats import qmc
     from tqdm.auto import tqdm
 
     from . import __version__
-    from .reference import reference_paper_function
+    from .reference import CHUNK, reference_paper_function
 
+    chunk = CHUNK if chunk is None else int(chunk)
+    if chunk < 1:
+        raise DataError(f"chunk: got {chunk}, expected at least 1 row per call.")
     bounds = dict(PAPER_BOUNDS if bounds is None else bounds)
     unknown = [k for k in bounds if k not in PAPER_INPUTS]
     if unknown:

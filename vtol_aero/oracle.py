@@ -62,14 +62,17 @@ class OracleResult:
 class ReferenceOracle:
     """The bundled data's source, ``vtol_aero.reference.ReferenceModel``, on ``aircraft``.
 
-    Rows are evaluated in padded chunks of ``chunk`` so that one compilation (about 20 s on 2
-    cores) serves every call; then about 0.08 s a row."""
+    Rows are evaluated in padded chunks of ``chunk`` (default :data:`vtol_aero.reference.CHUNK`,
+    as the data generator) so that one compilation (about 15 s on 2 cores) serves every call;
+    then about 0.08 s a row."""
 
     output_names = OUTPUTS
 
-    def __init__(self, aircraft="default", chunk: int = 8, progress: bool = True):
+    def __init__(self, aircraft="default", chunk: int | None = None, progress: bool = True):
+        from .reference import CHUNK
+
         self.aircraft = aircraft
-        self.chunk = int(chunk)
+        self.chunk = CHUNK if chunk is None else int(chunk)
         self.progress = progress
         self._f = None
         self.name = "reference"

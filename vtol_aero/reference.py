@@ -66,6 +66,7 @@ _DECAMBER_ITER = 40
 _DECAMBER_RELAX = 0.5
 _DECAMBER_NEWTON = 8  # Newton steps after the relaxed ones (see _decamber)
 _DECAMBER_MAX_STEP = 0.1  # rad: the largest shift of any strip in one Newton step
+_DECAMBER_FRACTIONS = (1.0, 0.5, 0.25, 0.1)  # of a Newton step, tried at once (the best kept)
 _GLAUERT_ITER = 4
 _STOPPED_OMEGA = 30.0  # rad/s: below this a rotor counts as stopped for its blades' drag
 _CF_TURBULENT = 0.074  # flat-plate skin friction 0.074 Re^-0.2 (Prandtl)
@@ -136,11 +137,14 @@ def _glauert_inflow(t_over_2rhoA, v_axial, mu, lo=-30.0, hi=80.0):
     def f(v):
         return v * jnp.sqrt(mu**2 + (v_axial + v) ** 2 + 1e-6) - target
 
-    a, b = jnp.asarray(lo), jnp.asarray(hi)
-    for _ in range(40):
+    def halve(_, ab):
+        a, b = ab
         m = 0.5 * (a + b)
         pos = f(m) > 0.0
-        a, b = jnp.where(pos, a, m), jnp.where(pos, m, b)
+        return jnp.where(pos, a, m), jnp.where(pos, m, b)
+
+    lo, hi = (jnp.broadcast_to(jnp.asarray(v, dtype=float), jnp.shape(target)) for v in (lo, hi))
+    a, b = jax.lax.fori_loop(0, 40, halve, (lo, hi))
     v = jax.lax.stop_gradient(0.5 * (a + b))
     s = jax.lax.stop_gradient(jnp.sqrt(mu**2 + (v_axial + v) ** 2 + 1e-6))
     dfdv = s + v * (v_axial + v) / s  # > 0 where the balance rises with v, as bisection needs
@@ -170,12 +174,16 @@ def _rotor_edgewise(p: RotorParams, omega, axis, spin, u_inf, air, n_psi: int) -
     # ua + va equals v_G for the thrust they produce (a few fixed-point steps).
     area = jnp.pi * p.radius**2
     w = p.r * p.dr / jnp.sum(p.r * p.dr)
-    ua = jnp.asarray(0.0)
-    for _ in range(_GLAUERT_ITER):
+
+    def glauert_step(_, ua):
         sol = solve(ua, ut)
         thrust = jnp.mean(jnp.sum(sol.dT, axis=1))
         v_g = _glauert_inflow(thrust / (2.0 * air[0] * area), v_axial, mu)
-        ua = v_g - jnp.sum(w * jnp.mean(sol.va, axis=0))
+        return v_g - jnp.sum(w * jnp.mean(sol.va, axis=0))
+
+    # a loop, not unrolled: each blade-element solve is large, and unrolled the steps made the
+    # model's program (and its tracing and compile) several times bigger and no faster
+    ua = jax.lax.fori_loop(0, _GLAUERT_ITER, glauert_step, jnp.zeros_like(v_axial))
     sol = solve(ua, ut)
     thrust = jnp.mean(jnp.sum(sol.dT, axis=1))
     torque = jnp.mean(jnp.sum(sol.dQ, axis=1))
@@ -523,13 +531,15 @@ def _decamber(lattice, effective, polar, state, n_strips):
         delta, r, slope = carry
         step = jnp.linalg.solve(jacobian(slope), -r)
         step = step * jnp.minimum(1.0, _DECAMBER_MAX_STEP / (jnp.max(jnp.abs(step)) + 1e-12))
-        best = carry
-        for frac in (1.0, 0.5, 0.25, 0.1):
-            trial = delta + frac * step
-            rt, st = mismatch(trial)
-            take = jnp.max(jnp.abs(rt)) < jnp.max(jnp.abs(best[1]))
-            best = tuple(jnp.where(take, a, b) for a, b in zip((trial, rt, st), best))
-        return best
+        # the four trials at once (one traced lattice solve, not four); the first of the least
+        # largest mismatch is kept, the current point where no trial lowers it
+        trials = delta[None, :] + jnp.asarray(_DECAMBER_FRACTIONS)[:, None] * step[None, :]
+        rt, st = jax.vmap(mismatch)(trials)
+        every = [jnp.concatenate([a[None], b]) for a, b in zip((delta, r, slope),
+                                                               (trials, rt, st))]
+        worst = jnp.max(jnp.abs(every[1]), axis=1)
+        k = jnp.argmin(jnp.where(jnp.isnan(worst), jnp.inf, worst))  # a NaN trial never wins
+        return tuple(e[k] for e in every)
 
     delta, _, slope = jax.lax.fori_loop(0, _DECAMBER_NEWTON, newton,
                                         (delta0, *mismatch(delta0)))
@@ -537,6 +547,10 @@ def _decamber(lattice, effective, polar, state, n_strips):
 
 
 _RUNS: dict = {}  # (aircraft file, its sha256) -> compiled batch evaluator
+# rows per call of the compiled evaluator: the data generator and the oracle pad their batches
+# to it, so that both are served by one compiled program (and one entry of the persistent
+# compilation cache)
+CHUNK = 8
 
 
 def reference_paper_function(aircraft="default"):
