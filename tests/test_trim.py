@@ -570,6 +570,14 @@ def test_asymmetric_trim_balances_lateral_loads(lowfi):
     sym = solve_trim(lowfi, 30.0, fixed={"rpm_hover": 0.0})
     # the aircraft is mirror-symmetric: the asymmetric optimum needs no more power
     assert r.power_W <= sym.power_W * (1 + 1e-4)
+    # and a pin on one side is the mirror image of the same pin on the other: the trims (solved
+    # by IPOPT, as the symmetric trim is no longer feasible) swap their sides
+    a, b = (solve_trim(lowfi, 30.0, asymmetric=True, fixed={"rpm_hover": 0.0, side: 6500.0})
+            for side in ("rpm_star", "rpm_port"))
+    assert a.ok and b.ok, (a.message, b.message)
+    assert a.power_W == pytest.approx(b.power_W, rel=1e-6)
+    np.testing.assert_allclose(a.inputs[[2, 3, 4, 5]], b.inputs[[3, 2, 5, 4]], rtol=1e-5,
+                               atol=1e-4)
 
 
 @pytest.mark.slow  # the fast tier keeps a cheaper check of the same module

@@ -291,6 +291,33 @@ def _describe(nlp: TrimNLP, u, res, fixed=()):
     return active, worst
 
 
+def _symmetric_candidate(nlp: TrimNLP, sym: TrimResult, fixed: dict, gamma, mass_props, tol):
+    """The symmetric trim ``sym`` as a candidate of the asymmetric problem ``nlp`` (a tuple as
+    :func:`solve_trim`'s attempts make), or None where it leaves a lateral residual (an aircraft
+    that is not mirror-symmetric). It is a feasible point of the asymmetric problem, and the
+    asymmetric starts can end at a costlier local optimum: IPOPT starts them off the bounds the
+    symmetric optimum sits on (which of them it reaches changed with the number of threads XLA
+    ran on). By mirror symmetry its multipliers carry over: each shared control's bound
+    multiplier splits equally between its two sides, and the lateral equations' are zero."""
+    x = np.asarray(sym.inputs, dtype=float)
+    if any(abs(x[nlp.map[n][0]] - v) > 1e-9 * max(1.0, abs(v)) for n, v in fixed.items()):
+        return None  # it does not hold what the asymmetric problem pins
+    res, out = nlp.residuals(x, gamma, mass_props)
+    if max(abs(v) for v in res.values()) >= tol or sym.multipliers is None:
+        return None
+    u = np.array([(x[nlp.map[n][0]] - nlp.lo[j]) / nlp.width[j] for j, n in enumerate(nlp.names)])
+    lam_x_sym, lam_g_sym = (np.asarray(v, dtype=float) for v in sym.multipliers)
+    share = {"alpha_deg": ("alpha_deg", 1.0), "rpm_star": ("rpm_tilt", 0.5),
+             "rpm_port": ("rpm_tilt", 0.5), "tilt_star_deg": ("tilt_deg", 0.5),
+             "tilt_port_deg": ("tilt_deg", 0.5), "elevator_deg": ("elevator_deg", 1.0),
+             "rpm_hover": ("rpm_hover", 1.0)}
+    lam_x = np.array([f * lam_x_sym[_SYM.index(n)] for n, f in (share[m] for m in nlp.names)])
+    lam_g = np.r_[lam_g_sym[:3], np.zeros(nlp.n_g - 3)]
+    st = {"success": True, "return_status": "Solve_Succeeded (the symmetric trim)",
+          "iter_count": 0, "lam": (lam_x, lam_g)}
+    return (True, -out["power"], u, x, res, out, st, 0.0)
+
+
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
@@ -380,6 +407,10 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         t_total += cand[7]
         if (cand[0], cand[1]) > (best[0], best[1]) or not cand[0]:
             best = cand  # the escalated point names the limits of an infeasible cell
+    if asymmetric and sym.ok and not elastic:
+        cand = _symmetric_candidate(nlp, sym, fixed, flight_path_angle, mass_props, tol)
+        if cand is not None and (cand[0], cand[1]) > (best[0], best[1]):
+            best = cand
     ok, _, u, x, res, out, st, _ = best
     multipliers = st.get("lam")
     others = []
