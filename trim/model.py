@@ -74,20 +74,31 @@ class TrimModel:
             self.pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
         # points (k, 8) -> outputs (k, m); the bridge reuses it (one compile serves both)
         self._batched = jax.jit(jax.vmap(self.pfun, in_axes=(0, None)))
+        # a speculating one-point bridge's kernels (see outputs_at), once one is built
+        self._kernels = None
 
     def outputs_at(self, x) -> dict[str, float]:
         """Outputs at one input vector (8,) in the paper's order, evaluated by JAX outside any
         optimiser, as {output name: value}. (``LowFidelityModel.evaluate`` is the physics'
         keyword interface; this is the flat one the optimisers use.)"""
         require_float64(f"TrimModel {self.name}")
-        y = np.asarray(self._batched(np.asarray(x, dtype=float)[None], self.params.value))[0]
+        x = np.asarray(x, dtype=float)[None]
+        if self._kernels is not None:
+            # the trim NLP's compiled value-and-Jacobian program gives the value too: a second
+            # program compiled for the value alone would cost as much time as the trims
+            y = np.asarray(self._kernels.jac(x, self.params.value)[1])[0]
+        else:
+            y = np.asarray(self._batched(x, self.params.value))[0]
         return dict(zip(self.outputs, map(float, y)))
 
     def casadi(self, name: str, batch: int | None = None, speculate: bool = False):
         """This model as a CasADi function through the bridge (``batch``: N points stacked;
         ``speculate``: see :func:`trim.bridge.jax_function`)."""
-        return jax_function(self.pfun, 8, batch=batch, name=name, params=self.params,
-                            speculate=speculate, value_kernel=self._batched)
+        f = jax_function(self.pfun, 8, batch=batch, name=name, params=self.params,
+                         speculate=speculate, value_kernel=self._batched)
+        if batch is None and speculate and self._kernels is None:
+            self._kernels = f.k
+        return f
 
     def update(self, fun) -> bool:
         """Make this model ``fun``, keeping everything compiled from it (the solvers in

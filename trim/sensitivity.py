@@ -43,6 +43,8 @@ __all__ = ["Sensitivity", "sensitivity", "SENSITIVITY_PARAMETERS", "GEOMETRY_PAR
 # parameter -> (index in the NLP's parameter vector, d(NLP parameter) / d(user parameter))
 SENSITIVITY_PARAMETERS = {"speed": (0, 1.0), "flight_path_angle": (1, 1.0), "mass": (2, G),
                           "cg_x": (3, -1.0), "cg_z": (4, -1.0)}
+# Newton steps that polish IPOPT's KKT point before it is differentiated (see sensitivity)
+_POLISH_STEPS = 2
 _UNITS = {"speed": "m/s", "flight_path_angle": "rad", "mass": "kg", "cg_x": "m", "cg_z": "m"}
 # geometric parameters of the low-fidelity model: surface.NAME.<leaf> -> (LatticeBuilder.planform
 # keyword, value in the file, d(keyword) / d(parameter), unit)
@@ -88,7 +90,7 @@ def _kkt_function(u, p, f, g, power_kw):
         "trim_kkt_derivatives", [u, p, lam],
         [ca.jacobian(lag, p), ca.jacobian(grad_u, u), ca.jacobian(g, u),
          ca.jacobian(grad_u, p), ca.jacobian(g, p), ca.jacobian(f, u), ca.jacobian(f, p),
-         ca.jacobian(power_kw, u), ca.jacobian(power_kw, p)])
+         ca.jacobian(power_kw, u), ca.jacobian(power_kw, p), g])
 
 
 def _functions(nlp):
@@ -162,7 +164,10 @@ def _geometric_slope(model: TrimModel, parameter: str):
         return jax.jvp(lambda s: y(x, s), (jnp.asarray(s0, dtype=float),),
                        (jnp.asarray(1.0),))[1]
 
-    return jax_function(slope, 8, name=f"{model.name}_{surface}_{leaf}_slope"), s0
+    # speculate: the KKT derivatives ask for the slope's value and its Jacobian at the same
+    # point, and the Jacobian's pass gives both, so only that program is compiled
+    return jax_function(slope, 8, name=f"{model.name}_{surface}_{leaf}_slope",
+                        speculate=True), s0
 
 
 def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
@@ -209,7 +214,30 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
         return [np.asarray(v.full() if hasattr(v, "full") else v, dtype=float)
                 for v in fn(*args)]
 
-    lp, h, a, lup, gp, fu, fp, pu, pp = run(_functions(nlp), u, p, lam)
+    kkt = _functions(nlp)
+    lp, h, a, lup, gp, fu, fp, pu, pp, g = run(kkt, u, p, lam)
+    # free controls: not at a bound and not fixed (a zero-width range)
+    free = np.array([nlp.width[j] > 0 and nlp.hi[j] > nlp.lo[j] and bound_tol < u[j]
+                     < 1 - bound_tol for j in range(len(u))])
+    # IPOPT stops within its tolerance of the KKT point, and where a multiplier is small next to
+    # the others (the pitch balance's), that leaves it 1e-4 off: as far as the envelope
+    # theorem's check below allows. Newton steps on the KKT conditions in the free controls
+    # polish the point and its multipliers (quadratically; the trim moves by about 1e-8).
+    for _ in range(_POLISH_STEPS):
+        nf = int(free.sum())
+        if not nf or np.linalg.matrix_rank(a[:, free]) < a.shape[0]:
+            break  # no unique multipliers: the degenerate case, reported below
+        ng = a.shape[0]
+        kkt_matrix = np.block([[h[np.ix_(free, free)], a[:, free].T],
+                               [a[:, free], np.zeros((ng, ng))]])
+        rhs = -np.r_[fu[0, free] + lam @ a[:, free], g.ravel()]
+        step = np.linalg.solve(kkt_matrix, rhs)
+        if not np.all(np.isfinite(step)) or np.max(np.abs(step[:nf])) > 1e-4:
+            break  # not near a KKT point: keep IPOPT's
+        u = u.copy()
+        u[free] += step[:nf]
+        lam = lam + step[nf:]
+        lp, h, a, lup, gp, fu, fp, pu, pp, g = run(kkt, u, p, lam)
     if geo is None:
         idx, scale = SENSITIVITY_PARAMETERS[parameter]
         unit = _UNITS[parameter]
@@ -219,9 +247,6 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
         lp, lup, gp, fp, pp = (np.concatenate([m, c.reshape(m.shape[0], 1)], axis=1)
                                for m, c in zip((lp, lup, gp, fp, pp), cols, strict=True))
         idx, scale = 6, 1.0
-    # free controls: not at a bound and not fixed (a zero-width range)
-    free = np.array([nlp.width[j] > 0 and nlp.hi[j] > nlp.lo[j] and bound_tol < u[j]
-                     < 1 - bound_tol for j in range(len(u))])
     nf, ng = int(free.sum()), a.shape[0]
     du = np.zeros(len(u))
     solved = nf == 0
