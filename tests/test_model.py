@@ -80,32 +80,41 @@ def test_gradients_of_every_output_match_finite_differences_in_hover_and_cruise(
         _check_gradients(default_model, where)
 
 
+def _value_and_jacobian(f, x):
+    """Outputs (k, 7) and Jacobians (k, 7, 8) at points x (k, 8), from one forward pass."""
+    pair = jax.jit(jax.vmap(jax.jacfwd(lambda z: (f(z), f(z)), has_aux=True)))
+    j, y = pair(np.asarray(x, dtype=float))
+    return np.asarray(y), np.asarray(j)
+
+
+# a process at XLA's default level: this module's function on a model of its own
 _AT_POINTS = """
 import json, os, sys
-import jax, numpy as np
+sys.path.insert(0, sys.argv[2])
 import vtol_aero
 from vtol_aero.paper import paper_function
-f = paper_function(vtol_aero.LowFidelityModel("default"))
-x = np.array(json.loads(sys.argv[1]))
-y, j = jax.jit(jax.vmap(lambda z: (f(z), jax.jacfwd(f)(z))))(x)
-print(json.dumps({"y": np.asarray(y).tolist(), "jac": np.asarray(j).tolist(),
-                  "flags": os.environ.get("XLA_FLAGS", "")}))
+from test_model import _value_and_jacobian
+y, j = _value_and_jacobian(paper_function(vtol_aero.LowFidelityModel("default")),
+                           json.loads(sys.argv[1]))
+print(json.dumps({"y": y.tolist(), "jac": j.tolist(), "flags": os.environ.get("XLA_FLAGS", "")}))
 """
 
 
 @pytest.mark.slow
-def test_the_suites_unoptimised_compiles_give_the_default_compiles_numbers():
+def test_the_suites_unoptimised_compiles_give_the_default_compiles_numbers(default_model):
     # conftest.py compiles this suite's programs with LLVM's optimisations off; users and the
     # benchmarks run XLA's default level. The model's values and Jacobians at three points, from
-    # a process at each level, agree to round-off.
-    x = json.dumps(list(POINTS.values()))
+    # this process and from one at the default level, agree to round-off.
+    assert "xla_backend_optimization_level=0" in os.environ["XLA_FLAGS"]
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    runs = [json.loads(subprocess.run([sys.executable, "-c", _AT_POINTS, x], env=e, check=True,
-                                      capture_output=True, text=True, timeout=300).stdout)
-            for e in (os.environ, env)]
-    assert "xla_backend_optimization_level=0" in runs[0]["flags"] and not runs[1]["flags"]
-    for k in ("y", "jac"):
-        a, b = (np.array(r[k]) for r in runs)
+    child = json.loads(subprocess.run(
+        [sys.executable, "-c", _AT_POINTS, json.dumps(list(POINTS.values())),
+         os.path.dirname(__file__)], env=env, check=True, capture_output=True, text=True,
+        timeout=300).stdout)
+    assert not child["flags"]
+    y, jac = _value_and_jacobian(paper_function(default_model), list(POINTS.values()))
+    for a, b in ((y, child["y"]), (jac, child["jac"])):
+        b = np.array(b)
         assert np.all(np.isfinite(a))
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
 

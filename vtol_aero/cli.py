@@ -435,15 +435,43 @@ MODEL_HELP = ("'lowfi', 'lowfi+inplane' (with the rotors' in-plane force) or a s
               "folder")
 
 
+# models this process has built for a --model, by what they were built from (see _trim_model)
+_MODELS: dict = {}
+_MODELS_KEPT = 8
+
+
+def _stamp(path) -> tuple:
+    """What a model built from ``path`` (a file or a folder) depends on: every file's path, size
+    and modification time, so that a file written since (a retrained model, an edited aircraft
+    file) gives another stamp."""
+    p = Path(path)
+    files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
+    return tuple((str(f), st.st_size, st.st_mtime_ns) for f in files if f.exists()
+                 for st in [f.stat()])
+
+
 def _trim_model(args, name=None):
-    """The model of --model (or ``name``): 'lowfi', 'lowfi+inplane' or a saved model's folder."""
+    """The model of --model (or ``name``): 'lowfi', 'lowfi+inplane' or a saved model's folder.
+
+    One process running several commands (``vtol-aero demo``, or main() called from Python)
+    gets the same model object for the same files, with the solvers it compiled: a model is
+    built again only where its folder or aircraft file changed since."""
     from trim import TrimModel
     from trim.model import LOWFI_MODELS
 
     name = args.model if name is None else name
-    if name in LOWFI_MODELS:
-        return TrimModel.named(name, args.aircraft)
-    return TrimModel.load(name, None if args.aircraft == "default" else args.aircraft)
+    aircraft = args.aircraft
+    key = (name, aircraft, _stamp(aircraft) if aircraft != "default" else (),
+           _stamp(name) if name not in LOWFI_MODELS else ())
+    if key not in _MODELS:
+        if name in LOWFI_MODELS:
+            model = TrimModel.named(name, aircraft)
+        else:
+            model = TrimModel.load(name, None if aircraft == "default" else aircraft)
+        while len(_MODELS) >= _MODELS_KEPT:
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = model
+    return _MODELS[key]
 
 
 def _floats(text, what):
