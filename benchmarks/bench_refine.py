@@ -27,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import trim
@@ -99,8 +100,43 @@ def _count(ver):
     return hold, max(res, default=math.nan), max(perr, default=math.nan)
 
 
-def one(case, speeds, around, explore):
-    """Train, verify, refine and verify again one (dataset, seed, budget); a JSON line."""
+def lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol):
+    """The issue's baseline: the same correction as refine's (vtol_aero.discrepancy, fitted the
+    way trim.refine fits it), on Latin-hypercube rows over the dataset's box instead of the
+    optimiser's points. Per size n: (n, usable rows, speeds that hold, worst residual)."""
+    from scipy.stats import qmc
+
+    from trim.refine import speed_support_default
+    from vtol_aero.discrepancy import Refined, fit_discrepancy
+    from vtol_aero.paper import PAPER_INPUTS
+
+    names = tuple(model.outputs)
+    lo = np.array([ds.bounds[k][0] for k in PAPER_INPUTS])
+    hi = np.array([ds.bounds[k][1] for k in PAPER_INPUTS])
+    width = np.where(hi > lo, hi - lo, 1.0)
+    ok = ds.usable
+    y_scale = np.array([ok.columns([n]).std() if n in ok.output_names else 1.0 for n in names])
+    support = speed_support_default(speeds, width)
+    out = []
+    for n in sizes:
+        x = lo + qmc.LatinHypercube(d=8, seed=1000 + seed).random(n) * (hi - lo)
+        res = oracle(x)
+        use = np.flatnonzero(res.ok)
+        y = np.column_stack([res.outputs[:, list(res.output_names).index(k)]
+                             for k in names])[use]
+        base = np.asarray(jax.jit(jax.vmap(model.fun))(x[use]))
+        disc, _ = fit_discrepancy(x[use], y - base, lo, width, y_scale, None, support)
+        m = trim.TrimModel(f"lhs{n}", Refined(model.fun, disc, names), names, dict(model.box),
+                           model.aircraft)
+        ver = verify_trims(m, [trim.solve_trim(m, v) for v in speeds], oracle, tol, ptol)
+        hold, worst, _ = _count(ver)
+        out.append((n, int(len(use)), hold, worst))
+    return out
+
+
+def one(case, speeds, around, explore, lhs_sizes=()):
+    """Train, verify, refine and verify again one (dataset, seed, budget), then the Latin-
+    hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line."""
     name, seed, budget = case.split(",")
     seed, budget = int(seed), int(budget)
     oracle = ReferenceOracle(progress=False)
@@ -121,7 +157,13 @@ def one(case, speeds, around, explore):
                          tol, ptol)
     hb, rb, pb = _count(before)
     ha, ra, pa = _count(after)
-    print(json.dumps({"message": res.message, "t_refine": t_ref,
+    lhs = []
+    if lhs_sizes:
+        t0 = time.perf_counter()
+        sizes = sorted({len(res.row_round), *(k * budget for k in lhs_sizes)} - {0})
+        lhs = lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol)
+        print(f"  Latin hypercube baseline: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(json.dumps({"message": res.message, "t_refine": t_ref, "lhs": lhs,
                       "states": sorted({t.state for t in res.tracks}),
                       "row": [name, len(tr), seed, budget, hb, rb, pb, len(res.row_round),
                               len(res.rounds), ha, ra, pa, res.status, t_train, t_ref],
@@ -139,20 +181,23 @@ def main():
     ap.add_argument("--no-explore", action="store_true")
     ap.add_argument("--truth", action="store_true")
     ap.add_argument("--table", action="store_true", help="print every point")
+    ap.add_argument("--lhs", default="1,2,4", help="Latin-hypercube baseline sizes, multiples "
+                    "of the budget ('' for none)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     speeds = [float(v) for v in args.speeds.split(",")]
+    lhs_sizes = [int(v) for v in args.lhs.split(",") if v.strip()]
     if args.one:
-        return one(args.one, speeds, args.around, not args.no_explore)
+        return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes)
     tol, ptol = 0.01, 0.03
-    rows, tables, finals = [], [], []
+    rows, tables, finals, lhs_rows = [], [], [], []
     for name in args.data.split(","):
         budget = args.budget or BUDGET.get(name, 40)
         for seed in range(args.seeds):
             # one process per case: every refine round compiles its corrected model (about
             # 1000 memory maps for PIML-A), and a process has at most vm.max_map_count (65530)
             cmd = [sys.executable, __file__, "--one", f"{name},{seed},{budget}", "--speeds",
-                   args.speeds, "--around", str(args.around)] + (
+                   args.speeds, "--around", str(args.around), "--lhs", args.lhs] + (
                        ["--no-explore"] if args.no_explore else [])
             out = subprocess.run(cmd, capture_output=True, text=True)
             line = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
@@ -163,6 +208,7 @@ def main():
             print(f"{name} seed {seed}: {r['message']} ({r['t_refine']:.0f} s; states "
                   f"{r['states']})", flush=True)
             rows.append(tuple(r["row"]))
+            lhs_rows.append((name, seed, r["row"][7], r["row"][9], r["lhs"]))
             tables.append(f"{name}, seed {seed}, after refine\n" + r["table"])
             finals.append((name, seed, r["after"]))
     n = len(speeds)
@@ -177,6 +223,16 @@ def main():
         print(f"{r[0]:6s} {r[1]:4d} {r[2]:4d} {r[3]:6d} | {r[4]:2d}/{n:<2d} {100 * r[5]:6.2f}% "
               f"{100 * r[6]:5.1f}% | {r[7]:4d} {r[8]:4d} {r[9]:2d}/{n:<2d} {100 * r[10]:6.2f}% "
               f"{100 * r[11]:5.1f}% {r[12]:>13s} {r[13]:7.0f} {r[14]:8.0f}")
+    if any(r[4] for r in lhs_rows):
+        print("\nthe same correction on Latin-hypercube rows over the dataset's box instead "
+              "(rows asked of the oracle: speeds that hold, worst residual)")
+        for name, seed, used, held, lhs in lhs_rows:
+            cells = "  ".join(f"{m}: {h}/{n} {100 * w:.2f}%" for m, _, h, w in lhs)
+            need = [m for m, _, h, _ in lhs if h >= held]
+            factor = (f"{need[0] / used:.1f}x the rows" if need else
+                      f"more than {max(m for m, *_ in lhs) / used:.1f}x the rows")
+            print(f"{name:6s} seed {seed}: refine {held}/{n} with {used} rows | LHS {cells} | "
+                  f"LHS needs {factor} for as many")
     if args.table:
         print("\n" + "\n\n".join(tables))
     if args.truth:

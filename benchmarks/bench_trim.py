@@ -48,24 +48,33 @@ def main():  # the corridor's workers are spawned: keep the __main__ guard below
     ap.add_argument("--nodes", type=int, default=60)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline", action="store_true")
+    ap.add_argument("--trim-only", action="store_true", help="stop after the trim points")
+    ap.add_argument("--model", help="a saved PIML-A folder instead of training one")
     args = ap.parse_args()
     rows = []
     ds = bundled("trim")
     tr = ds.part("train")
-    t0 = time.perf_counter()
-    sur, hist = train("piml-a", tr.inputs, tr.columns(ds.output_names),
-                      tc=TrainConfig(steps=args.steps), progress=False)
-    rows.append(("train PIML-A on trim data", f"{time.perf_counter() - t0:.0f} s",
-                 f"{len(tr)} rows, {hist.stopped}"))
-    box = dict(ds.bounds)  # the dataset's declared sampling box (what vtol-aero train records)
-    model = TrimModel.from_surrogate(sur, box, name="piml-a")
+    if args.model:
+        model = TrimModel.load(args.model)
+        rows.append(("PIML-A", "-", f"loaded from {args.model}"))
+    else:
+        t0 = time.perf_counter()
+        sur, hist = train("piml-a", tr.inputs, tr.columns(ds.output_names),
+                          tc=TrainConfig(steps=args.steps), progress=False)
+        rows.append(("train PIML-A on trim data", f"{time.perf_counter() - t0:.0f} s",
+                     f"{len(tr)} rows, {hist.stopped}"))
+        box = dict(ds.bounds)  # the dataset's declared sampling box (what vtol-aero train records)
+        model = TrimModel.from_surrogate(sur, box, name="piml-a")
     lowfi = TrimModel.lowfi()
     for name, m in (("lowfi", lowfi), ("piml-a", model)):
-        solve_trim(m, 20.0)
+        solve_trim(m, 20.0)  # compiles
         t0 = time.perf_counter()
         r = solve_trim(m, 21.0)
         rows.append((f"one trim point ({name})", f"{(time.perf_counter() - t0) * 1e3:.0f} ms",
                      f"{r.status}, {r.iterations} iterations over the starts"))
+    if args.trim_only:
+        print_table(rows, 9, 60)
+        return
     speeds, tilts = grid(args.speeds), grid(args.tilts)
     res = corridor(model, speeds, tilts, progress=False, workers=args.workers)
     n = res.feasible.size

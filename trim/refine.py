@@ -61,8 +61,8 @@ from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
 from .verify import PointCheck, Verification, force_residuals
 
-__all__ = ["refine", "RefineResult", "RoundSummary", "SpeedTrack", "load_checkpoint",
-           "write_result", "plot_refine", "CHECKPOINT"]
+__all__ = ["refine", "speed_support_default", "RefineResult", "RoundSummary", "SpeedTrack",
+           "load_checkpoint", "write_result", "plot_refine", "CHECKPOINT"]
 
 CHECKPOINT = "oracle_rows.csv"
 MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
@@ -328,6 +328,14 @@ def _distance(model: TrimModel, a, b) -> float:
     return float(np.max(np.abs((np.asarray(a) - np.asarray(b)) / w)))
 
 
+def speed_support_default(speeds, width) -> float:
+    """How far along speed [m/s] a refine row reaches by default: 0.9 x the smallest spacing of
+    ``speeds`` (a row at one speed cannot move another speed's trim), or a tenth of the box's
+    speed range (``width[0]``) for a single speed."""
+    gaps = np.diff(np.unique(np.asarray(speeds, dtype=float)))
+    return 0.9 * float(gaps.min()) if gaps.size else 0.1 * float(width[0])
+
+
 def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, budget: int = 40,
            tol: float = 0.01, power_tol: float = 0.03, max_rounds: int = 12, around: int = 0,
            explore: bool = True,
@@ -379,8 +387,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     lo, hi = model.lo, model.hi
     width = np.where(hi > lo, hi - lo, 1.0)
     tracks = [SpeedTrack(v) for v in speeds]
-    gaps = np.diff(np.unique(speeds))
-    support = speed_support or (0.9 * float(gaps.min()) if gaps.size else 0.1 * width[0])
+    support = speed_support or speed_support_default(speeds, width)
     current = model
     refined: TrimModel | None = None  # one corrected model, its arrays updated each round
     rounds: list[RoundSummary] = []
