@@ -158,3 +158,23 @@ def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, mon
     assert len(entries) > 1
     assert all(e.with_name(e.name[:-6] + "-atime").is_file() for e in entries)
     assert evaluate() == first
+
+
+def test_a_process_reuses_a_model_only_while_its_files_are_unchanged(tmp_path):
+    # commands run in one process (vtol-aero demo, main() from Python) share the models they
+    # built; a folder rewritten since (a retrained model) must never be served from memory
+    import argparse
+    import os
+
+    from vtol_aero.cli import _trim_model, main
+
+    folder = tmp_path / "phys"
+    assert main(["train", "--model", "lowfi", "--data", "paper", "--out", str(folder),
+                 "--quiet"]) == 0
+    args = argparse.Namespace(model=str(folder), aircraft="default")
+    first = _trim_model(args)
+    assert _trim_model(args) is first
+    meta = folder / "model.json"
+    st = meta.stat()
+    os.utime(meta, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert _trim_model(args) is not first

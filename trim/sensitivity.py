@@ -231,7 +231,10 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
         kkt_matrix = np.block([[h[np.ix_(free, free)], a[:, free].T],
                                [a[:, free], np.zeros((ng, ng))]])
         rhs = -np.r_[fu[0, free] + lam @ a[:, free], g.ravel()]
-        step = np.linalg.solve(kkt_matrix, rhs)
+        try:
+            step = np.linalg.solve(kkt_matrix, rhs)
+        except np.linalg.LinAlgError:
+            break  # a singular KKT matrix: reported below as it stands
         if not np.all(np.isfinite(step)) or np.max(np.abs(step[:nf])) > 1e-4:
             break  # not near a KKT point: keep IPOPT's
         u = u.copy()
