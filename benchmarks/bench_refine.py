@@ -11,8 +11,13 @@ the refined model's trims again, re-solved from scratch (after; the same check `
 verify`` makes, not the loop's own bookkeeping). Tolerances: 1 % of W (forces), 1 % of W c
 (pitching moment), power within 3 % of the reference's at the same state.
 
-``--truth`` also trims the reference model itself through the CasADi bridge at each speed (slow:
-20-60 s a point; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
+Then the Latin-hypercube baseline (``--lhs 1,2,4``, multiples of the budget; ``--lhs ''`` for
+none): the same correction refine fits, on Latin-hypercube rows over the dataset's box, at the
+rows refine used and at those multiples, its trims verified the same way; the table says how many
+more rows it needs for as many trims that hold.
+
+``--truth`` also trims the reference model itself through the CasADi bridge at each speed (9-130 s
+a point on one core; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
 power against the reference's least-power trim (in the trim data's box; the paper data's box
 holds the hover rotors at 5000 RPM, another problem, not compared).
 """
@@ -106,7 +111,7 @@ def lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol):
     optimiser's points. Per size n: (n, usable rows, speeds that hold, worst residual)."""
     from scipy.stats import qmc
 
-    from trim.refine import speed_support_default
+    from trim.refine import output_scales, speed_support_default
     from vtol_aero.discrepancy import Refined, fit_discrepancy
     from vtol_aero.paper import PAPER_INPUTS
 
@@ -114,8 +119,7 @@ def lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol):
     lo = np.array([ds.bounds[k][0] for k in PAPER_INPUTS])
     hi = np.array([ds.bounds[k][1] for k in PAPER_INPUTS])
     width = np.where(hi > lo, hi - lo, 1.0)
-    ok = ds.usable
-    y_scale = np.array([ok.columns([n]).std() if n in ok.output_names else 1.0 for n in names])
+    y_scale = output_scales(ds, names)
     support = speed_support_default(speeds, width)
     out = []
     for n in sizes:

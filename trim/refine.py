@@ -61,8 +61,8 @@ from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
 from .verify import PointCheck, Verification, force_residuals
 
-__all__ = ["refine", "speed_support_default", "RefineResult", "RoundSummary", "SpeedTrack",
-           "load_checkpoint", "write_result", "plot_refine", "CHECKPOINT"]
+__all__ = ["refine", "speed_support_default", "output_scales", "RefineResult", "RoundSummary",
+           "SpeedTrack", "load_checkpoint", "write_result", "plot_refine", "CHECKPOINT"]
 
 CHECKPOINT = "oracle_rows.csv"
 MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
@@ -336,6 +336,15 @@ def speed_support_default(speeds, width) -> float:
     return 0.9 * float(gaps.min()) if gaps.size else 0.1 * float(width[0])
 
 
+def output_scales(dataset: Dataset | None, names) -> np.ndarray:
+    """The spread (standard deviation over the usable rows) of each output in ``names``, by
+    which the discrepancy is normalised; 1 where the dataset lacks the output or is absent."""
+    if dataset is None or not len(dataset.usable):
+        return np.ones(len(names))
+    ok = dataset.usable
+    return np.array([ok.columns([n]).std() if n in ok.output_names else 1.0 for n in names])
+
+
 def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, budget: int = 40,
            tol: float = 0.01, power_tol: float = 0.03, max_rounds: int = 12, around: int = 0,
            explore: bool = True,
@@ -378,12 +387,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         return np.concatenate([np.asarray(base_jit(full[i:i + 8]))
                                for i in range(0, len(full), 8)])[:len(xs)]
     mp = mass_properties(model.aircraft)
-    if dataset is not None and len(dataset.usable):
-        ok = dataset.usable
-        y_scale = np.array([ok.columns([n]).std() if n in ok.output_names else 1.0
-                            for n in names])
-    else:
-        y_scale = np.ones(len(names))
+    y_scale = output_scales(dataset, names)
     lo, hi = model.lo, model.hi
     width = np.where(hi > lo, hi - lo, 1.0)
     tracks = [SpeedTrack(v) for v in speeds]

@@ -63,8 +63,8 @@ class ReferenceOracle:
     """The bundled data's source, ``vtol_aero.reference.ReferenceModel``, on ``aircraft``.
 
     Rows are evaluated in padded chunks of ``chunk`` (default :data:`vtol_aero.reference.CHUNK`,
-    as the data generator) so that one compilation (about 15 s on 2 cores) serves every call;
-    then about 0.08 s a row."""
+    as the data generator) so that one compilation (about 10 s on one core) serves every call;
+    then about 0.1 s a row (docs/oracle.md)."""
 
     output_names = OUTPUTS
 
