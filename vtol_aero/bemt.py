@@ -7,9 +7,9 @@ the circle of Kutta-Joukowski-consistent solutions::
 
 and the residual is the difference between the circulation implied by the induced swirl (with
 Prandtl's tip loss) and the circulation of the section polar. Stations are independent, so the
-root search is a vectorised bracketed scan followed by bisection; the root is differentiated
-implicitly (``d psi = -R_theta d theta / R_psi``) with a ``custom_jvp`` whose rule is itself
-differentiable, so Jacobians, reverse mode and Hessians never unroll the iterations.
+root search is a vectorised bracketed scan followed by safeguarded Newton steps; the root is
+differentiated implicitly (``d psi = -R_theta d theta / R_psi``) with a ``custom_jvp`` whose rule
+is itself differentiable, so Jacobians, reverse mode and Hessians never unroll the iterations.
 
 Units: SI and radians. ``omega`` is the rotor speed [rad/s], never negative.
 """
@@ -29,9 +29,10 @@ __all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "stack_rotor_pa
            "solve_rotor", "section_polar", "blade_element_loads", "inplane_force",
            "reverse_flow_floor", "N_AZIMUTH"]
 
-_N_SCAN = 32  # bracket scan points per station
-_N_BISECT = 8  # bisection halvings after the scan (bracket ~ 0.1 rad / 2**8 ~ 4e-4 rad)
-_N_NEWTON = 3  # safeguarded Newton steps after that (quadratic: to round-off)
+_N_SCAN = 16  # bracket scan points per station (bracket ~ 0.1-0.3 rad)
+# Safeguarded Newton steps in the bracket: 5 converge every in-box row to 1e-14; the last two
+# are for stopped rotors in strong axial flow, where some steps fall back to halving.
+_N_NEWTON = 7
 _OMEGA_FLOOR = 60.0  # rad/s: below ~600 RPM the blade is solved at a floor speed, loads scaled
 
 
@@ -181,26 +182,29 @@ def _solve_psi_impl(theta):
     cols = jnp.arange(grid.shape[1])
     a = grid[k, cols]
     b = grid[k + 1, cols]
+    ra = res[k, cols]
+    rb = res[k + 1, cols]
+    # Start at the chord of the bracket (regula falsi), then safeguarded Newton steps (Numerical
+    # Recipes' rtsafe): each step shrinks the bracket to the residual's sign and falls back to the
+    # bracket's midpoint when Newton would leave it. A step that moves less than 1e-12 rad is
+    # kept even if round-off puts it an ulp outside: at a converged root, a midpoint step would
+    # throw the solution back towards the bracket's far end. Against the previous 32-point scan
+    # with 8 bisections and 3 Newton steps, this is the same root to round-off (1e-15 in the
+    # coefficients on 3000 Latin-hypercube points and 400 stopped, windmilling and out-of-box
+    # rows), for half the model's value time (jax 0.10, one core).
+    t = jnp.clip(-ra / jnp.where(rb - ra > 0.0, rb - ra, 1.0), 0.0, 1.0)
 
-    # A few halvings, then safeguarded Newton steps (kept inside the bracket), as loops: unrolled
-    # they compiled 15-25 % slower and ran 8 % slower (jax 0.10, one core: the model's value and
-    # Jacobian 1.81 -> 1.66 ms, their compile 8.2 -> 7.1 s)
-    def bisect(_, ab):
-        a, b = ab
-        m = 0.5 * (a + b)
-        left = _residual(m, theta) >= 0.0  # root in [a, m]
-        return jnp.where(left, a, m), jnp.where(left, m, b)
-
-    a, b = jax.lax.fori_loop(0, _N_BISECT, bisect, (a, b))
-
-    def newton(_, psi):
+    def safe_newton(_, state):
+        psi, a, b = state
         r, dr = jax.jvp(lambda q: _residual(q, theta), (psi,), (jnp.ones_like(psi),))
-        step = r / jnp.where(jnp.abs(dr) > 1e-12, dr, 1e-12)
-        return jnp.clip(psi - step, a, b)
+        a = jnp.where(r < 0.0, psi, a)
+        b = jnp.where(r >= 0.0, psi, b)
+        step = psi - r / jnp.where(jnp.abs(dr) > 1e-12, dr, 1e-12)
+        inside = ((step >= a) & (step <= b)) | (jnp.abs(step - psi) <= 1e-12)
+        return jnp.where(inside, step, 0.5 * (a + b)), a, b
 
-    psi = jax.lax.fori_loop(0, _N_NEWTON, newton, 0.5 * (a + b))
-    psi_bracketed = psi
-    return jnp.where(found, psi_bracketed, grid[k_best, cols])
+    psi, _, _ = jax.lax.fori_loop(0, _N_NEWTON, safe_newton, (a + t * (b - a), a, b))
+    return jnp.where(found, psi, grid[k_best, cols])
 
 
 @jax.custom_jvp
