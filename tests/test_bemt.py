@@ -88,3 +88,15 @@ def test_thrust_falls_with_advance_ratio_and_crosses_zero():
 def test_slipstream_contraction_hover_limit(x_over_r, expected):
     r = contraction_ratio(x_over_r * 0.3, 0.3, 0.0, 12.0)
     assert float(r) == pytest.approx(expected, abs=1e-4)
+
+
+def test_every_station_converges_from_hover_to_a_stopped_rotor_in_strong_flow():
+    # The root satisfies the solver's own equation (wake circulation = blade circulation) at
+    # every station, over rotor speeds from stopped (solved at the floor speed) to 1200 rad/s and
+    # through-flows from reversed to a strong windmilling state.
+    p = build_rotor_params(_rotor())
+    omega, v = np.meshgrid([0.0, 5.0, 60.0, 300.0, 520.0, 1200.0],
+                           [-10.0, 0.0, 20.0, 45.0, 60.0, 80.0])
+    res = jax.jit(jax.vmap(lambda w, u: solve_rotor(p, w, u, AIR).residual))(
+        jnp.asarray(omega.ravel()), jnp.asarray(v.ravel()))
+    assert float(jnp.max(res)) < 1e-10
