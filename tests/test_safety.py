@@ -135,6 +135,13 @@ def test_train_checks_its_output_folder_before_training(tmp_path, capsys):
     assert (tmp_path / "m" / "mine.txt").read_text() == "keep"
 
 
+def test_train_refuses_a_negative_pretraining_before_any_work(tmp_path, capsys):
+    code, err = run_cli(capsys, "train", "--model", "piml-a", "--data", "trim", "--out",
+                        tmp_path / "m", "--pretrain-steps", "-5", limit_s=5)
+    assert code == 2 and "--pretrain-steps -5" in err and "expected 0 or more" in err
+    assert not (tmp_path / "m").exists()
+
+
 def test_one_folder_holds_one_model(tmp_path, tiny_ann):
     sur, hist = tiny_ann
     ens = save_model([sur, sur], tmp_path / "e", [hist, hist])

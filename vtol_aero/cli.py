@@ -380,6 +380,9 @@ def cmd_train(args) -> int:
         raise InputError(f"--ensemble {args.ensemble}: expected at least 1 member.")
     if args.steps < 1:
         raise InputError(f"--steps {args.steps}: expected at least 1.")
+    if args.pretrain_steps is not None and args.pretrain_steps < 0:
+        raise InputError(f"--pretrain-steps {args.pretrain_steps}: expected 0 or more (0: "
+                         "PIML-A's transfer network starts untrained, not at the physics).")
     check_outputs([args.out], force=args.force, folders=True)  # before minutes of training
     ds = load_dataset(args.data)
     outputs = tuple(args.outputs.split(",")) if args.outputs else ds.output_names
@@ -388,6 +391,8 @@ def cmd_train(args) -> int:
                           activation=args.activation)
     tc = TrainConfig(steps=args.steps, seed=args.seed, learning_rate=args.learning_rate,
                      time_budget_s=args.time_budget)
+    if args.pretrain_steps is not None:
+        tc.pretrain_steps = args.pretrain_steps
     trained = train_on_dataset(cfg, ds, tc, ensemble=args.ensemble, cv=args.cv,
                                aircraft=args.aircraft, progress=not args.quiet,
                                inplane_force=args.inplane_force,
@@ -956,6 +961,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics with the rotors' in-plane force (recorded in the model)")
     p.add_argument("--outputs", default=None, help="comma-separated outputs (default: all)")
     p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--pretrain-steps", type=int, default=None,
+                   help="PIML-A: steps that fit the transfer network to the physics' induced "
+                        "velocities before training (default 1500)")
     p.add_argument("--learning-rate", type=float, default=3e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ensemble", type=int, default=1, help="members (seeds seed, seed+1, ...)")

@@ -53,7 +53,7 @@ BUDGETS = {
     "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
               "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
               "verify_speeds": "35", "refine_budget": 2, "refine_rounds": 1,
-              "verify_models": ("lowfi", "piml-a")},
+              "verify_models": ("lowfi", "piml-a"), "pretrain_steps": 100},
 }
 MODES = tuple(BUDGETS)
 TRIM_SPEEDS = "0,15,35"  # hover, mid-transition, cruise
@@ -88,7 +88,10 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
         n, budget = b[kind]
         steps.append(Step(f"train {kind}", ["train", "--model", kind, "--data", "trim", "--out",
                                             str(m / kind), "--steps", str(n), "--time-budget",
-                                            f"{budget:g}", "--seed", str(seed)]))
+                                            f"{budget:g}", "--seed", str(seed)] + (
+                                                ["--pretrain-steps", str(b["pretrain_steps"])]
+                                                if kind == "piml-a" and "pretrain_steps" in b
+                                                else [])))
     steps.append(Step("comparison", ["evaluate-model", str(m / "piml-a"), str(m / "piml-b"),
                                      str(m / "ann"), "--data", "trim", "-o",
                                      str(out / "comparison"), "--quiet"]))
