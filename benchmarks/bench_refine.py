@@ -3,6 +3,7 @@
     python benchmarks/bench_refine.py                        # trim data (budget 40), paper (60)
     python benchmarks/bench_refine.py --data trim --seeds 3
     python benchmarks/bench_refine.py --truth                # + the reference's own trims
+    python benchmarks/bench_refine.py --data trim --budget 80 --transition 35 --lhs ''
 
 For each dataset and training seed: train PIML-A with the defaults ``vtol-aero train`` uses, trim
 it at 0, 5, ..., 45 m/s and check the trims on the reference model (before), then run
@@ -15,6 +16,11 @@ Then the Latin-hypercube baseline (``--lhs 1,2,4``, multiples of the budget; ``-
 none): the same correction refine fits, on Latin-hypercube rows over the dataset's box, at the
 rows refine used and at those multiples, its trims verified the same way; the table says how many
 more rows it needs for as many trims that hold.
+
+``--transition V`` also refines the minimum-energy transition to V m/s (``refine(...,
+transition=V)``, 20 nodes, its rows from the same budget) and checks a 40-node schedule of the
+model before and after refine node by node on the reference model (``verify_schedule``; issue
+12's target: force residuals below 2 % of W at every node).
 
 ``--truth`` also trims the reference model itself through the CasADi bridge at each speed (9-130 s
 a point on one core; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
@@ -37,7 +43,7 @@ import numpy as np
 
 import trim
 from trim.refine import refine
-from trim.verify import verify_trims
+from trim.verify import verify_schedule, verify_trims
 from vtol_aero.data import load_dataset
 from vtol_aero.oracle import ReferenceOracle
 from vtol_aero.surrogates import SurrogateConfig
@@ -138,9 +144,24 @@ def lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol):
     return out
 
 
-def one(case, speeds, around, explore, lhs_sizes=()):
+def schedule_check(model, oracle, v_final, nodes=40):
+    """A minimum-energy transition of ``model`` to ``v_final``, each node re-evaluated on the
+    oracle: (status, worst node residual as a fraction of W and W c, worst power error, nodes)."""
+    sched = trim.transition(model, v_final=v_final, nodes=nodes, progress=False)
+    if not len(np.asarray(sched.inputs)):
+        return sched.status, math.nan, math.nan, 0
+    ver = verify_schedule(model, sched, oracle, tol=0.02, power_tol=0.05)
+    ok = [p for p in ver.points if math.isfinite(p.worst)]  # nodes the oracle answered
+    worst = max((p.worst for p in ok), default=math.nan)
+    perr = max((abs(p.power_error) for p in ok), default=math.nan)
+    return sched.status, worst, perr, len(ok)
+
+
+def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None):
     """Train, verify, refine and verify again one (dataset, seed, budget), then the Latin-
-    hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line."""
+    hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line.
+    With ``v_transition``, refine the transition to that speed too, and check a schedule node by
+    node before and after."""
     name, seed, budget = case.split(",")
     seed, budget = int(seed), int(budget)
     oracle = ReferenceOracle(progress=False)
@@ -155,19 +176,25 @@ def one(case, speeds, around, explore, lhs_sizes=()):
     before = verify_trims(model, [trim.solve_trim(model, v) for v in speeds], oracle, tol, ptol)
     t0 = time.perf_counter()
     res = refine(model, oracle, speeds, dataset=ds, budget=budget, tol=tol, power_tol=ptol,
-                 around=around, explore=explore, progress=False, say=None)
+                 around=around, explore=explore, transition=v_transition, progress=False,
+                 say=lambda m: print("  " + m, file=sys.stderr))
     t_ref = time.perf_counter() - t0
     after = verify_trims(res.model, [trim.solve_trim(res.model, v) for v in speeds], oracle,
                          tol, ptol)
     hb, rb, pb = _count(before)
     ha, ra, pa = _count(after)
+    sched = []
+    if v_transition is not None:
+        t0 = time.perf_counter()
+        sched = [schedule_check(m, oracle, v_transition) for m in (model, res.model)]
+        print(f"  transition checks: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     lhs = []
     if lhs_sizes:
         t0 = time.perf_counter()
         sizes = sorted({len(res.row_round), *(k * budget for k in lhs_sizes)} - {0})
         lhs = lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol)
         print(f"  Latin hypercube baseline: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    print(json.dumps({"message": res.message, "t_refine": t_ref, "lhs": lhs,
+    print(json.dumps({"message": res.message, "t_refine": t_ref, "lhs": lhs, "sched": sched,
                       "states": sorted({t.state for t in res.tracks}),
                       "row": [name, len(tr), seed, budget, hb, rb, pb, len(res.row_round),
                               len(res.rounds), ha, ra, pa, res.status, t_train, t_ref],
@@ -187,12 +214,17 @@ def main():
     ap.add_argument("--table", action="store_true", help="print every point")
     ap.add_argument("--lhs", default="1,2,4", help="Latin-hypercube baseline sizes, multiples "
                     "of the budget ('' for none)")
+    ap.add_argument("--transition", type=float, default=None, metavar="V",
+                    help="refine the minimum-energy transition to V m/s too (20 nodes, the "
+                    "rows come out of the same budget), and check a 40-node schedule node by "
+                    "node on the reference model, before and after")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     speeds = [float(v) for v in args.speeds.split(",")]
     lhs_sizes = [int(v) for v in args.lhs.split(",") if v.strip()]
     if args.one:
-        return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes)
+        return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes,
+                   args.transition)
     tol, ptol = 0.01, 0.03
     rows, tables, finals, lhs_rows = [], [], [], []
     for name in args.data.split(","):
@@ -202,7 +234,8 @@ def main():
             # 1000 memory maps for PIML-A), and a process has at most vm.max_map_count (65530)
             cmd = [sys.executable, __file__, "--one", f"{name},{seed},{budget}", "--speeds",
                    args.speeds, "--around", str(args.around), "--lhs", args.lhs] + (
-                       ["--no-explore"] if args.no_explore else [])
+                       ["--no-explore"] if args.no_explore else []) + (
+                       ["--transition", str(args.transition)] if args.transition else [])
             out = subprocess.run(cmd, capture_output=True, text=True)
             line = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
             if out.returncode or not line:
@@ -215,6 +248,10 @@ def main():
             lhs_rows.append((name, seed, r["row"][7], r["row"][9], r["lhs"]))
             tables.append(f"{name}, seed {seed}, after refine\n" + r["table"])
             finals.append((name, seed, r["after"]))
+            for label, (st, worst, perr, n_nodes) in zip(("before", "after"), r["sched"]):
+                print(f"  transition to {args.transition:g} m/s, {label} refine: {st}; worst node "
+                      f"residual on the reference {100 * worst:.2f} % of W (W c), power error "
+                      f"{100 * perr:.1f} % ({n_nodes} nodes)", flush=True)
     n = len(speeds)
     print(f"\ntrims at {args.speeds} m/s on the reference model: hold = within {100 * tol:g} % "
           f"of W (and W c) and power within {100 * ptol:g} %; residual and power error are the "

@@ -21,7 +21,7 @@ from conftest import BOX, OUT, toy
 
 import trim
 from trim.refine import CHECKPOINT, load_checkpoint, refine
-from trim.verify import verify_trims
+from trim.verify import verify_schedule, verify_trims
 from vtol_aero.aircraft import load_aircraft
 from vtol_aero.discrepancy import fit_discrepancy
 from vtol_aero.oracle import OracleResult
@@ -125,6 +125,29 @@ def test_oracle_failures_and_budget_end_with_a_status(aircraft):
     res = refine(base_model(aircraft), ToyOracle(), SPEEDS, budget=4, progress=False, say=None)
     assert res.status == "budget spent" and len(res.row_round) == 4
     assert "budget" in res.message
+
+
+def test_refine_with_a_transition_makes_every_node_of_a_fresh_schedule_hold(aircraft):
+    # the claim is checked with verify_schedule, node by node, on a schedule solved afresh from
+    # the refined model (at another node count), code the loop does not use to decide
+    v_final = 30.0
+    base = base_model(aircraft)
+    before = trim.transition(base, v_final=v_final, nodes=15, progress=False)
+    assert before.ok, before.message
+    worst_before = max(p.worst for p in verify_schedule(base, before, ToyOracle()).points)
+    assert worst_before > 0.02  # the base model's schedule is wrong on the oracle
+    oracle = ToyOracle()
+    res = refine(base, oracle, [15.0, 30.0], budget=60, transition=v_final,
+                 transition_nodes=10, node_rows=4, progress=False, say=None)
+    assert res.schedule.state == "holds", res.message
+    assert res.status == "converged" and "transition to 30 m/s: holds" in res.message
+    assert oracle.rows == len(res.row_round) <= 60
+    after = trim.transition(res.model, v_final=v_final, nodes=15, progress=False)
+    assert after.ok, after.message
+    ver = verify_schedule(res.model, after, ToyOracle())
+    assert max(p.worst for p in ver.points) <= 0.02, ver.table()
+    with pytest.raises(ValueError, match="at least 3 nodes"):
+        refine(base, ToyOracle(), [15.0], transition=v_final, transition_nodes=2)
 
 
 def test_discrepancy_interpolates_its_rows_and_is_zero_beyond_its_speed_support():

@@ -255,6 +255,32 @@ def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constrain
     assert r.duration_s > 30.0 / (0.3 * G) - 1e-6
 
 
+def test_a_transition_inside_a_control_box_stays_in_it_and_costs_no_less():
+    # a trust region about the free optimum's controls (refine's): the constrained optimum lies
+    # inside it, and, being a restriction of the same problem, costs at least the free optimum
+    from conftest import BOX, OUT, toy
+
+    from trim import transition
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    free = transition(model, v_final=30.0, nodes=10, coarse_nodes=None)
+    assert free.ok, free.message
+    x0 = free.inputs.copy()
+    # alpha held 0.3-1.3 deg below the free optimum's at the inner nodes
+    box = (np.tile(model.lo, (10, 1)), np.tile(model.hi, (10, 1)))
+    box[0][1:-1, 1] = x0[1:-1, 1] - 1.3
+    box[1][1:-1, 1] = x0[1:-1, 1] - 0.3
+    tight = transition(model, v_final=30.0, nodes=10, coarse_nodes=None, control_box=box)
+    assert tight.ok, tight.message
+    assert np.all(tight.inputs[:, 1] >= box[0][:, 1] - 1e-6)
+    assert np.all(tight.inputs[:, 1] <= box[1][:, 1] + 1e-6)
+    assert tight.energy_J >= free.energy_J * (1 - 1e-6)
+    with pytest.raises(ValueError, match=r"expected two \(10, 8\) arrays"):
+        transition(model, v_final=30.0, nodes=10, coarse_nodes=None,
+                   control_box=(x0[:5], x0[:5]))
+
+
 def test_elastic_pitch_balance_is_exact_where_a_trim_exists():
     # the exact-penalty property: where every node can balance in pitch, the elastic form's
     # optimum is the hard equality's (an independent formulation of the same problem)

@@ -62,12 +62,14 @@ from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
 from .verify import PointCheck, Verification, force_residuals
 
 __all__ = ["refine", "speed_support_default", "output_scales", "RefineResult", "RoundSummary",
-           "SpeedTrack", "load_checkpoint", "write_result", "plot_refine", "CHECKPOINT"]
+           "SpeedTrack", "ScheduleTrack", "load_checkpoint", "write_result", "plot_refine",
+           "CHECKPOINT"]
 
 CHECKPOINT = "oracle_rows.csv"
 MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
 RADIUS = (0.01, 0.1, 0.5)  # trust-region half-width: smallest, initial, largest [box widths]
 MAX_ORACLE_FAILURES = 3  # per speed, before it is given up as "oracle failed"
+NODE_MARGIN = 0.5  # a schedule holds when its fresh nodes hold within this fraction of the tol
 # memory maps a round may compile into, with margin: the first fit compiles the corrected model
 # (PIML-A: about 1100 maps); later rounds reuse it (about 6 maps a round, measured)
 MAPS_PER_ROUND = 3000
@@ -90,6 +92,57 @@ class SpeedTrack:
 
 
 @dataclass
+class ScheduleTrack:
+    """Where the transition schedule stands (``refine(..., transition=V)``): each round solves
+    the model's minimum-energy transition to ``v_final`` and asks the oracle at ``rows`` of its
+    nodes, those farthest from every row asked so far (where the correction knows least). The
+    schedule *holds* when every node asked in a round, none of them fitted yet, agrees with the
+    oracle: its lift, drag and pitching-moment residuals within ``NODE_MARGIN x tol`` (of W,
+    W c) of the oracle's at the node's state. The margin is there because the nodes asked are a
+    sample: the nodes between them, and those of a schedule solved afresh at another node count,
+    are held to ``tol``."""
+
+    v_final: float
+    nodes: int
+    rows: int
+    tol: float
+    state: str = "open"  # open, holds, failed (no schedule in MAX_ORACLE_FAILURES rounds)
+    result: object = None  # the last TransitionResult
+    # trust region about the last schedule's controls [box widths]; None: the model's own
+    # schedule, unconstrained (the first round, and the check after fresh nodes held in one)
+    radius: float | None = None
+    constrained: bool = False  # the last schedule was solved inside the trust region
+    failures: int = 0
+    history: list = field(default_factory=list)  # (round, worst node miss, nodes answered)
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        r = self.result
+        return {"v_final": self.v_final, "nodes": self.nodes, "rows_per_round": self.rows,
+                "tol": self.tol, "state": self.state, "message": self.message,
+                "trust_radius": self.radius,
+                "schedule_status": getattr(r, "status", None),
+                "history": [{"round": h[0], "worst_node_miss": _num(h[1]), "nodes": h[2]}
+                            for h in self.history]}
+
+
+def _farthest(cands, seen, k: int, width) -> list[int]:
+    """Indices of ``k`` rows of ``cands`` chosen greedily, each the farthest (box-scaled
+    Euclidean distance) from ``seen`` and the ones chosen before it."""
+    c = np.asarray(cands, dtype=float) / width
+    ref = [np.asarray(x, dtype=float) / width for x in seen]
+    d = (np.min([np.linalg.norm(c - r, axis=1) for r in ref], axis=0) if ref
+         else np.full(len(c), np.inf))
+    out = []
+    for _ in range(min(k, len(c))):
+        i = int(np.argmax(d))
+        out.append(i)
+        d = np.minimum(d, np.linalg.norm(c - c[i], axis=1))
+        d[out] = -1.0
+    return out
+
+
+@dataclass
 class RoundSummary:
     round: int
     rows: int  # oracle rows asked for in this round
@@ -103,6 +156,7 @@ class RoundSummary:
     time_s: float
     oracle_time_s: float
     reused: int = 0  # rows taken from the checkpoint instead of the oracle
+    node_miss: float = math.nan  # worst transition node asked this round, model vs oracle
 
     def line(self) -> str:
         f = lambda v, p: f"{100 * v:.{p}f} %" if math.isfinite(v) else "-"  # noqa: E731
@@ -110,7 +164,9 @@ class RoundSummary:
                 + (f", {self.reused} from the checkpoint" if self.reused else "")
                 + f"); settled {self.settled}, open {self.open}; worst residual "
                 f"{f(self.worst_residual, 2)}, worst power error {f(self.worst_power_error, 1)}; "
-                f"trust region {self.radius:.3g}; {self.time_s:.1f} s")
+                + (f"worst transition node {f(self.node_miss, 2)}; "
+                   if math.isfinite(self.node_miss) else "")
+                + f"trust region {self.radius:.3g}; {self.time_s:.1f} s")
 
     def to_dict(self) -> dict:
         return {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
@@ -131,6 +187,7 @@ class RefineResult:
     row_round: np.ndarray  # (n,) the round that asked for each row
     dataset: Dataset | None  # the input dataset with the usable refine rows appended
     discrepancy_record: dict = field(default_factory=dict)
+    schedule: ScheduleTrack | None = None
 
     @property
     def settled(self) -> bool:
@@ -146,6 +203,7 @@ class RefineResult:
                                                     "power_error": _num(h[2]), "kind": h[3]}
                                                    for h in t.history]} for t in self.tracks],
                            "discrepancy": self.discrepancy_record,
+                           "transition": self.schedule.to_dict() if self.schedule else None,
                            "verification": json.loads(self.verification.to_json())}, indent=2)
 
 
@@ -349,8 +407,9 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
            tol: float = 0.01, power_tol: float = 0.03, max_rounds: int = 12, around: int = 0,
            explore: bool = True,
            folder=None, resume: bool = False, length: float | None = None,
-           speed_support: float | None = None, progress: bool = True,
-           say=print) -> RefineResult:
+           speed_support: float | None = None, transition: float | None = None,
+           transition_nodes: int = 20, node_rows: int = 6, node_tol: float = 0.02,
+           progress: bool = True, say=print) -> RefineResult:
     """Refine ``model`` (a :class:`~trim.model.TrimModel`) against ``oracle`` until its trims at
     ``speeds`` [m/s] hold within ``tol`` (of W, and of W c for the pitching moment) and
     ``power_tol`` (relative shaft power), or ``budget`` oracle rows are spent.
@@ -364,6 +423,10 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     ``explore`` (round 0) also asks at the model's other local trims (the other starts' optima)
     and at its wing-borne trim (tilt and hover-rotor RPM at their lowest), where the truth's
     least-power trim may lie although the model's is elsewhere.
+    ``transition`` [m/s] also refines the minimum-energy transition from hover to that speed
+    (``transition_nodes`` nodes): each round asks at ``node_rows`` of its nodes until the nodes
+    asked hold within ``node_tol`` (:class:`ScheduleTrack`); the loop has converged only when
+    the schedule holds too.
     ``say`` gets the one-line summary of each round (``None``: silent)."""
     from tqdm.auto import tqdm
 
@@ -375,6 +438,14 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     if not (tol > 0 and power_tol > 0 and max_rounds >= 1):
         raise ValueError(f"refine: tol {tol}, power_tol {power_tol}, max_rounds {max_rounds}; "
                          "expected fractions > 0 and at least one round.")
+    sched = None
+    if transition is not None:
+        if not (transition > 0 and transition_nodes >= 3 and node_rows >= 1 and node_tol > 0):
+            raise ValueError(f"refine: transition to {transition} m/s with {transition_nodes} "
+                             f"nodes, {node_rows} rows a round, node_tol {node_tol}; expected a "
+                             "final speed > 0, at least 3 nodes, 1 row and a tolerance > 0.")
+        sched = ScheduleTrack(float(transition), int(transition_nodes), int(node_rows),
+                              float(node_tol))
     names = tuple(model.outputs)
     previous = load_checkpoint(folder) if resume else None
     rows = _Rows(names, folder, previous)
@@ -420,7 +491,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     for rnd in range(max_rounds):
         t0 = time.perf_counter()
         open_ = [t for t in tracks if t.state == "open"]
-        if not open_:
+        if not open_ and not (sched is not None and sched.state == "open"):
             break
         maps = _maps_left()
         if maps is not None and maps < MAPS_PER_ROUND:
@@ -471,13 +542,20 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                 for xa in _around(current, r.inputs, t.radius, around, rng):
                     extra.append((t, xa, "around", r))
         bar.close()
-        plan = (plan + extra)[:left]
+        nodes = []
+        if sched is not None and sched.state == "open":
+            nodes = _schedule_plan(sched, current, rows, width, rnd)
+        plan = (plan + nodes + extra)[:left]
         if not plan:
             continue
         idx, t_oracle, o_msg = rows.ask(oracle, np.array([p[1] for p in plan]), rnd)
         worst_r, worst_p = 0.0, 0.0
         probed = {}
+        asked_nodes = []
         for (t, x, kind, r), i in zip(plan, idx):
+            if kind == "node":
+                asked_nodes.append((x, i))
+                continue
             if kind == "probe":
                 probed.setdefault(id(t), (t, []))[1].append(rows.status[i] == "ok")
             if kind in ("around", "probe", "explore"):
@@ -515,6 +593,8 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                 t.state = "infeasible"
                 t.message = (f"no trim: at the model's closest point ({lim}) the model leaves "
                              f"{100 * mw:.2f} % and the oracle {100 * worst:.2f} % (round {rnd})")
+        if asked_nodes:
+            _score_nodes(sched, current, rows, asked_nodes, names, model.aircraft, mp, rnd)
         for t, ok in probed.values():
             t.failures += 1  # a round spent about a state the oracle could not answer
             t.radius = max(RADIUS[0], 0.5 * t.radius)
@@ -538,14 +618,18 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                             sum(t.state == "open" for t in tracks), worst_r, worst_p,
                             float(np.median(rads)) if rads else math.nan,
                             float(record.get("length", math.nan)),
-                            time.perf_counter() - t0, t_oracle, rows.reused)
+                            time.perf_counter() - t0, t_oracle, rows.reused,
+                            sched.history[-1][1] if sched is not None and sched.history
+                            and sched.history[-1][0] == rnd else math.nan)
         rows.reused = 0
         rounds.append(summ)
         if say:
             say(summ.line())
-    if all(t.state in ("holds", "infeasible") for t in tracks):
+    sched_ok = sched is None or sched.state == "holds"
+    sched_open = sched is not None and sched.state == "open"
+    if all(t.state in ("holds", "infeasible") for t in tracks) and sched_ok:
         status = "converged"
-    elif all(t.state != "open" for t in tracks):
+    elif all(t.state != "open" for t in tracks) and not sched_open:
         status = "incomplete"  # a speed outside the box, or where the oracle gave no answer
     # the final trims and their verification
     trims, checks = [], []
@@ -586,13 +670,83 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                + (f"; still open at {', '.join(left)} m/s" if left else "")
                + (f"; the oracle gave no answer at the trim at {', '.join(failed)} m/s"
                   if failed else "")
+               + (f"; transition to {sched.v_final:g} m/s: {sched.state} ({sched.message})"
+                  if sched is not None else "")
                + f"; {len(rows.x)} oracle rows of a budget of {budget}, {len(rounds)} rounds.")
     ds_out = None
     if dataset is not None:
         ds_out = _augment(dataset, rows, getattr(oracle, "name", "oracle"))
     return RefineResult(status, message, current, trims, ver, rounds, tracks,
                         rows.result(getattr(oracle, "name", "oracle")), rows.round, ds_out,
-                        record)
+                        record, sched)
+
+
+def _schedule_plan(sched: ScheduleTrack, model: TrimModel, rows: _Rows, width, rnd: int) -> list:
+    """Solve the model's transition (from the last schedule, when there is one) and plan the
+    oracle rows at its nodes farthest from every row asked so far."""
+    from .transition import transition
+
+    prev = sched.result if sched.result is not None and sched.result.ok else None
+    box = None
+    if prev is not None and sched.radius is not None:
+        x0, step = np.asarray(prev.inputs, dtype=float), sched.radius * width
+        box = (np.clip(x0 - step, model.lo, model.hi), np.clip(x0 + step, model.lo, model.hi))
+    s = transition(model, v_final=sched.v_final, nodes=sched.nodes, progress=False, start=prev,
+                   control_box=box)
+    sched.constrained = box is not None and s.ok
+    if not s.ok and prev is not None:  # from scratch, as a user would
+        s = transition(model, v_final=sched.v_final, nodes=sched.nodes, progress=False)
+    if not len(s.inputs):
+        sched.failures += 1
+        sched.history.append((rnd, math.nan, 0))
+        sched.message = f"round {rnd}: no schedule ({s.status}: {s.message})"
+        if sched.failures >= MAX_ORACLE_FAILURES:
+            sched.state = "failed"
+        return []
+    sched.result = s
+    seen = [x for x, st in zip(rows.x, rows.status) if st == "ok"]
+    pick = _farthest(s.inputs, seen, sched.rows, width)
+    return [(sched, np.asarray(s.inputs[i], dtype=float), "node", s) for i in pick]
+
+
+def _score_nodes(sched: ScheduleTrack, model: TrimModel, rows: _Rows, asked, names, aircraft,
+                 mp, rnd: int) -> None:
+    """The asked nodes against the oracle: the model's residuals minus the oracle's at each
+    node's state (what :func:`trim.verify.verify_schedule` reports)."""
+    misses = []
+    for x, i in asked:
+        if rows.status[i] != "ok":
+            continue
+        o = force_residuals(trim_residuals(aircraft, dict(zip(names, rows.y[i])), x, 0.0, mp))
+        m = force_residuals(trim_residuals(aircraft, model.outputs_at(x), x, 0.0, mp))
+        misses.append(max(abs(o[k] - m[k]) for k in o))
+    worst = max(misses) if misses else math.nan
+    sched.history.append((rnd, worst, len(misses)))
+    status = sched.result.status if sched.result is not None else "-"
+    region = (f" in a trust region of {sched.radius:.3g} box-widths" if sched.constrained
+              else "")
+    if misses and len(misses) == len(asked) and worst <= NODE_MARGIN * sched.tol:
+        if sched.constrained:  # the next round checks the model's own schedule
+            sched.radius = None
+            sched.message = (f"round {rnd}: {len(misses)} fresh nodes of the schedule{region} "
+                             f"hold (worst {100 * worst:.2f} % of W); the schedule without it is "
+                             "checked next")
+            return
+        sched.state = "holds"
+        sched.message = (f"round {rnd}: {len(misses)} fresh nodes of the {status} schedule hold "
+                         f"(worst {100 * worst:.2f} % of W)")
+    else:
+        if sched.radius is None or not sched.constrained:
+            sched.radius = RADIUS[1]
+        elif math.isfinite(worst) and worst <= sched.tol:
+            sched.radius = min(RADIUS[2], 2.0 * sched.radius)
+        elif not math.isfinite(worst) or worst > 4.0 * sched.tol:
+            sched.radius = max(RADIUS[0], 0.5 * sched.radius)
+        sched.message = (f"round {rnd}: worst of {len(misses)} fresh nodes of the {status} "
+                         f"schedule{region} {100 * worst:.2f} % of W (to hold: "
+                         f"{100 * NODE_MARGIN * sched.tol:g} %)"
+                         + (f"; {len(asked) - len(misses)} not answered" if len(misses) < len(
+                             asked) else ""))
 
 
 def _augment(ds: Dataset, rows: _Rows, source: str) -> Dataset:
@@ -646,6 +800,13 @@ def plot_refine(result: RefineResult, path, title: str = "") -> None:
         closest = [x for x in h if x[3] == "closest"]
         if closest:
             a1.plot([x[0] for x in closest], [100 * x[1] for x in closest], "x", color=c, ms=9)
+    sc = result.schedule
+    h = [x for x in sc.history if math.isfinite(x[1])] if sc is not None else []
+    if h:
+        a1.plot([x[0] for x in h], [100 * x[1] for x in h], "s--", color="C3", mfc="none",
+                label=f"transition to {sc.v_final:g} m/s: worst fresh node")
+        a1.axhline(100 * NODE_MARGIN * sc.tol, color="C3", ls=":", lw=0.8,
+                   label="nodes hold below")
     a1.axhline(100 * result.verification.tol, color="k", ls="--", lw=0.8, label="tolerance")
     a2.axhline(100 * result.verification.power_tol, color="k", ls="--", lw=0.8)
     a1.set_ylabel("worst residual on the oracle [% of W, W c]")

@@ -172,6 +172,12 @@ def _guess_from_corridor(corr, n: int, v_final: float):
     return ramp, np.stack([np.interp(ramp, c[:, 0], c[:, j]) for j in range(1, 6)], axis=1)
 
 
+def _resample(rows, m: int):
+    """Rows (n, k) given at n equally spaced nodes, linearly interpolated to m nodes."""
+    tau0, tau = np.linspace(0, 1, len(rows)), np.linspace(0, 1, m)
+    return np.stack([np.interp(tau, tau0, rows[:, j]) for j in range(rows.shape[1])], axis=1)
+
+
 def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                objective: str = "energy", time_weight: float = 1.0, max_accel_g: float = 0.3,
                tilt_rate_deg_s: float = 15.0, altitude_band_m: float = 2.0,
@@ -180,7 +186,8 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                ipopt_options: dict | None = None, progress: bool = True,
                coarse_nodes: int | None = COARSE_NODES,
                start: TransitionResult | None = None,
-               pitch_penalty: float | None = PITCH_PENALTIES[0]) -> TransitionResult:
+               pitch_penalty: float | None = PITCH_PENALTIES[0],
+               control_box=None) -> TransitionResult:
     """Optimal transition from hover to level flight at ``v_final`` [m/s].
 
     ``corridor`` (a :class:`~trim.corridor_map.CorridorResult` of the same model) gives the initial
@@ -205,6 +212,10 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     least-violation schedule. ``pitch_penalty=None`` poses the balance as a hard equality
     instead (the form that stalled on the in-plane force's moment, docs/blown_wing.md).
 
+    ``control_box`` = (lo, hi), arrays (nodes, 8) in the model's input units, bounds each node's
+    controls inside the model's box (a trust region about a previous schedule: what
+    :func:`trim.refine.refine` uses; speed and the port columns are ignored).
+
     ``max_time_s`` caps IPOPT's wall time (over all the solves); a solve that reaches it comes
     back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to IPOPT over the
     defaults (e.g. ``{"max_iter": 3000}``)."""
@@ -224,7 +235,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
                   max_accel_g=max_accel_g, tilt_rate_deg_s=tilt_rate_deg_s,
                   altitude_band_m=altitude_band_m, duration_bounds=duration_bounds,
                   hessian=hessian, progress=progress, coarse_nodes=None,
-                  pitch_penalty=pitch_penalty)
+                  pitch_penalty=pitch_penalty, control_box=control_box)
         t_begin = time.perf_counter()
 
         def left():  # IPOPT seconds left of max_time_s (None: no cap)
@@ -239,8 +250,10 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
         tries.append(("direct", transition(model, nodes=n, corridor=corridor,
                                            max_time_s=max_time_s, ipopt_options=capped, **kw)))
         if not tries[-1][1].ok and time_left():
+            kw_c = dict(kw, control_box=None if control_box is None else tuple(
+                _resample(np.asarray(b, dtype=float), int(coarse_nodes)) for b in control_box))
             coarse = transition(model, nodes=int(coarse_nodes), corridor=corridor,
-                                max_time_s=left(), ipopt_options=ipopt_options, **kw)
+                                max_time_s=left(), ipopt_options=ipopt_options, **kw_c)
             tries.append(("coarse", coarse))
             if coarse.ok and time_left():
                 tries.append(("from coarse", transition(model, nodes=n, start=coarse,
@@ -306,7 +319,16 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     tilt_rate = (ctl[2][1:] - ctl[2][:-1]) / dt
     opti.subject_to(opti.bounded(-tilt_rate_deg_s, tilt_rate, tilt_rate_deg_s))
     opti.subject_to(opti.bounded(-altitude_band_m / 5.0, S[2, :], altitude_band_m / 5.0))
-    opti.subject_to(opti.bounded(0, ca.vec(U), 1))
+    if control_box is None:
+        opti.subject_to(opti.bounded(0, ca.vec(U), 1))
+    else:
+        b_lo, b_hi = (np.asarray(b, dtype=float) for b in control_box)
+        if b_lo.shape != (n, 8) or b_hi.shape != (n, 8):
+            raise ValueError(f"transition: control_box of shapes {b_lo.shape}, {b_hi.shape}; "
+                             f"expected two ({n}, 8) arrays (one row of inputs per node).")
+        u_lo = ((b_lo[:, c_idx] - c_lo) / c_w).T.clip(0, 1)  # (5, n), scaled like U
+        u_hi = ((b_hi[:, c_idx] - c_lo) / c_w).T.clip(0, 1)
+        opti.subject_to(opti.bounded(u_lo, U, np.maximum(u_hi, u_lo)))
     opti.subject_to(S[0, 0] == 0)
     opti.subject_to(S[1, 0] == 0)
     opti.subject_to(S[2, 0] == 0)

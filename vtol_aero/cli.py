@@ -820,9 +820,17 @@ def cmd_refine(args) -> int:
     from .data import load_dataset
     from .files import write_text
 
-    for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol)):
+    for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol),
+                    ("--node-tol", args.node_tol)):
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"{flag} {v:g}: expected a fraction > 0, e.g. 0.01 for 1 %.")
+    if args.transition is not None and not (math.isfinite(args.transition)
+                                            and args.transition > 0):
+        raise InputError(f"--transition {args.transition:g}: expected the final speed of the "
+                         "transition, > 0 m/s, e.g. 35.")
+    if not 3 <= args.transition_nodes <= 200 or not 1 <= args.node_rows <= 200:
+        raise InputError(f"--transition-nodes {args.transition_nodes}, --node-rows "
+                         f"{args.node_rows}: expected 3 to 200 nodes and 1 to 200 rows a round.")
     if args.budget < 1 or args.budget > 10000:
         raise InputError(f"--budget {args.budget}: expected 1 to 10000 oracle rows.")
     if not 1 <= args.max_rounds <= 200:
@@ -852,7 +860,9 @@ def cmd_refine(args) -> int:
         res = refine(model, oracle, speeds, dataset=ds, budget=args.budget, tol=args.tol,
                      power_tol=args.power_tol, max_rounds=args.max_rounds,
                      explore=not args.no_explore, folder=out,
-                     resume=args.resume, progress=not args.quiet, say=say)
+                     resume=args.resume, transition=args.transition,
+                     transition_nodes=args.transition_nodes, node_rows=args.node_rows,
+                     node_tol=args.node_tol, progress=not args.quiet, say=say)
     except KeyboardInterrupt:
         print(f"vtol-aero: interrupted; every oracle row that came back is in "
               f"{out / CHECKPOINT}. Continue with the same command and --resume.",
@@ -1116,6 +1126,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-explore", action="store_true",
                    help="do not ask, in round 0, at the model's other local trims and its "
                         "wing-borne trim (fewer rows; the least-power trim may be missed)")
+    p.add_argument("--transition", type=float, default=None, metavar="V",
+                   help="also refine the minimum-energy transition from hover to V m/s: each "
+                        "round asks at the schedule's nodes farthest from the rows so far, until "
+                        "they hold within --node-tol")
+    p.add_argument("--transition-nodes", type=int, default=20, help="the schedule's nodes")
+    p.add_argument("--node-rows", type=int, default=6, help="oracle rows at nodes per round")
+    p.add_argument("--node-tol", type=float, default=0.02,
+                   help="node force residual tolerance, fraction of W (and W c)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted refine in --out from its checkpoint (no oracle "
