@@ -33,7 +33,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its config
 # already names a level is left as it is.
 # Under xdist each process is pinned to one core (above), where splitting a module's code
 # generation into parallel parts only adds work: one part (a trim's compile 10.6-11.1 -> 9.6 s).
-_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_parallel_codegen_split_count": "1"}
+# XLA's older loop emitters instead of its fusion emitters compile faster again (the model's
+# value + Jacobian at -O0: 2.6-3.3 -> 1.5-1.7 s; the suite 659 -> 401 s on 2 cores, the same
+# hour) and run at about the same speed; the same slow test covers them.
+_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_parallel_codegen_split_count": "1",
+          "xla_cpu_use_fusion_emitters": "false"}
 for _flag, _value in _FLAGS.items():
     if _flag not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --{_flag}={_value}").strip()

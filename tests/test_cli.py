@@ -127,6 +127,9 @@ def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, mon
     assert compile_cache() is None and not (tmp_path / "off").exists()
     env = {k: v for k, v in os.environ.items() if k != "VTOL_AERO_CACHE"}
     env["XDG_CACHE_HOME"] = str(tmp_path / "on")
+    # every program kept, however fast it compiled (the suite's compiles take well under JAX's
+    # 1 s default threshold; a user's, at XLA's default level, take longer)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     args = CLI + ["evaluate", "--speed", "30", "--alpha-deg", "3", "--rpm", "tilt=6000", "--json"]
 
     def evaluate():
