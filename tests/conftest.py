@@ -36,11 +36,28 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # before jax reads its config
 # XLA's older loop emitters instead of its fusion emitters compile faster again (the model's
 # value + Jacobian at -O0: 2.6-3.3 -> 1.5-1.7 s; the suite 659 -> 401 s on 2 cores, the same
 # hour) and run at about the same speed; the same slow test covers them.
-_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_parallel_codegen_split_count": "1",
-          "xla_cpu_use_fusion_emitters": "false"}
+_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_parallel_codegen_split_count": "1"}
 for _flag, _value in _FLAGS.items():
     if _flag not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --{_flag}={_value}").strip()
+# A flag this XLA does not know ends the process, and the emitters flag is younger than the
+# oldest jaxlib pyproject.toml allows: it is tried once, in a subprocess, by the first process
+# of the session (the xdist workers inherit the result through the environment).
+_NEWER_FLAGS = {"xla_cpu_use_fusion_emitters": "false"}
+if not os.environ.get("VTOL_AERO_TESTS_XLA_PROBED"):
+    import subprocess
+    import sys
+
+    for _flag, _value in _NEWER_FLAGS.items():
+        if _flag in os.environ.get("XLA_FLAGS", ""):
+            continue
+        _trial = (os.environ.get("XLA_FLAGS", "") + f" --{_flag}={_value}").strip()
+        _probe = subprocess.run(
+            [sys.executable, "-c", "import jax.numpy as j; j.zeros(1).block_until_ready()"],
+            env={**os.environ, "XLA_FLAGS": _trial}, capture_output=True, timeout=300)
+        if _probe.returncode == 0:
+            os.environ["XLA_FLAGS"] = _trial
+    os.environ["VTOL_AERO_TESTS_XLA_PROBED"] = "1"
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
