@@ -100,7 +100,14 @@ class ScheduleTrack:
     oracle: its lift, drag and pitching-moment residuals within ``NODE_MARGIN x tol`` (of W,
     W c) of the oracle's at the node's state. The margin is there because the nodes asked are a
     sample: the nodes between them, and those of a schedule solved afresh at another node count,
-    are held to ``tol``."""
+    are held to ``tol``.
+
+    After a round whose nodes miss, the next schedule is solved inside a trust region about the
+    last one (each node's controls within ``radius`` box-widths), which grows where the model
+    predicted the oracle within ``tol`` and shrinks where it missed by more than four times:
+    the optimiser cannot run from the rows just asked to states the correction has never seen.
+    Nodes that hold inside the trust region do not settle the schedule: the round after solves
+    the model's own schedule without it and checks that."""
 
     v_final: float
     nodes: int
