@@ -256,8 +256,9 @@ def test_transition_of_an_analytic_aircraft_satisfies_its_dynamics_and_constrain
 
 
 def test_a_transition_inside_a_control_box_stays_in_it_and_costs_no_less():
-    # a trust region about the free optimum's controls (refine's): the constrained optimum lies
-    # inside it, and, being a restriction of the same problem, costs at least the free optimum
+    # a trust region about the free optimum's controls and speed (refine's): the constrained
+    # optimum lies inside it, and, being a restriction of the same problem, costs at least the
+    # free optimum
     from conftest import BOX, OUT, toy
 
     from trim import transition
@@ -276,6 +277,13 @@ def test_a_transition_inside_a_control_box_stays_in_it_and_costs_no_less():
     assert np.all(tight.inputs[:, 1] >= box[0][:, 1] - 1e-6)
     assert np.all(tight.inputs[:, 1] <= box[1][:, 1] + 1e-6)
     assert tight.energy_J >= free.energy_J * (1 - 1e-6)
+    # and the inner nodes' forward speed: held below 90 % of the free optimum's
+    box[1][1:-1, 1] = model.hi[1]
+    box[1][1:-1, 0] = 0.9 * free.inputs[1:-1, 0]
+    slow = transition(model, v_final=30.0, nodes=10, coarse_nodes=None, control_box=box)
+    assert slow.ok, slow.message
+    assert np.all(slow.u[1:-1] <= box[1][1:-1, 0] + 1e-6)
+    assert slow.energy_J >= free.energy_J * (1 - 1e-6)
     with pytest.raises(ValueError, match=r"expected two \(10, 8\) arrays"):
         transition(model, v_final=30.0, nodes=10, coarse_nodes=None,
                    control_box=(x0[:5], x0[:5]))

@@ -733,11 +733,12 @@ def _score_nodes(sched: ScheduleTrack, model: TrimModel, rows: _Rows, asked, nam
     region = (f" in a trust region of {sched.radius:.3g} box-widths" if sched.constrained
               else "")
     if misses and len(misses) == len(asked) and worst <= NODE_MARGIN * sched.tol:
-        if sched.constrained:  # the next round checks the model's own schedule
+        if sched.constrained or not sched.result.ok:  # next: the model's own schedule
             sched.radius = None
-            sched.message = (f"round {rnd}: {len(misses)} fresh nodes of the schedule{region} "
-                             f"hold (worst {100 * worst:.2f} % of W); the schedule without it is "
-                             "checked next")
+            why = ("the schedule without it is checked next" if sched.constrained else
+                   "but IPOPT did not finish that schedule; it is solved again next round")
+            sched.message = (f"round {rnd}: {len(misses)} fresh nodes of the {status} "
+                             f"schedule{region} hold (worst {100 * worst:.2f} % of W); {why}")
             return
         sched.state = "holds"
         sched.message = (f"round {rnd}: {len(misses)} fresh nodes of the {status} schedule hold "

@@ -213,8 +213,9 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     instead (the form that stalled on the in-plane force's moment, docs/blown_wing.md).
 
     ``control_box`` = (lo, hi), arrays (nodes, 8) in the model's input units, bounds each node's
-    controls inside the model's box (a trust region about a previous schedule: what
-    :func:`trim.refine.refine` uses; speed and the port columns are ignored).
+    controls inside the model's box, and the inner nodes' forward speed by the speed column (a
+    trust region about a previous schedule: what :func:`trim.refine.refine` uses; the port
+    columns are ignored).
 
     ``max_time_s`` caps IPOPT's wall time (over all the solves); a solve that reaches it comes
     back as ``failed`` with IPOPT's status. ``ipopt_options`` are passed to IPOPT over the
@@ -329,6 +330,9 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
         u_lo = ((b_lo[:, c_idx] - c_lo) / c_w).T.clip(0, 1)  # (5, n), scaled like U
         u_hi = ((b_hi[:, c_idx] - c_lo) / c_w).T.clip(0, 1)
         opti.subject_to(opti.bounded(u_lo, U, np.maximum(u_hi, u_lo)))
+        if n > 2:  # the inner nodes' forward speed too (the end nodes are pinned below)
+            v_lo, v_hi = b_lo[1:-1, 0] / sc[0], np.maximum(b_hi[1:-1, 0], b_lo[1:-1, 0]) / sc[0]
+            opti.subject_to(opti.bounded(v_lo.reshape(1, -1), S[0, 1:-1], v_hi.reshape(1, -1)))
     opti.subject_to(S[0, 0] == 0)
     opti.subject_to(S[1, 0] == 0)
     opti.subject_to(S[2, 0] == 0)
