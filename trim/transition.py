@@ -361,11 +361,11 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     t_g = time.perf_counter()
     if start is not None and len(start.time) >= 2:
         # a previous solution, interpolated to these nodes
-        tau0, tau = np.linspace(0, 1, len(start.time)), np.linspace(0, 1, n)
         t_guess = float(np.clip(start.duration_s, *duration_bounds))
-        for i, v in enumerate((start.u, start.w, start.h, start.x)):
-            opti.set_initial(S[i, :], np.interp(tau, tau0, v) / sc[i])
-        cg = np.stack([np.interp(tau, tau0, start.inputs[:, i]) for i in c_idx], axis=1)
+        states = _resample(np.stack([start.u, start.w, start.h, start.x], axis=1), n)
+        for i in range(4):
+            opti.set_initial(S[i, :], states[:, i] / sc[i])
+        cg = _resample(np.asarray(start.inputs)[:, c_idx], n)
     else:
         guess = _guess_from_corridor(corridor, n, v_final) if corridor is not None else None
         ramp, cg = guess if guess is not None else _guess(model, n, v_final, t_guess)
