@@ -93,6 +93,60 @@ def test_saved_model_predicts_identically(tmp_path, default_model, data, kind):
     assert getattr(back, "gate", ()) == getattr(sur, "gate", ())
 
 
+def test_piml_a_recalibration_starts_at_least_squares_and_is_free_of_the_penalty(
+        default_model, data):
+    # data that are an exact affine map of PIML-A's physics outputs, output by output (what the
+    # recalibration can represent), are reproduced by its least-squares start to round-off, with
+    # the networks untouched, through both the model's path and the training loss's; and the
+    # correction penalty does not see the recalibration (only the correction network)
+    from vtol_aero.training import _calibrate, _loss_terms
+
+    x, y = data
+    cfg = SurrogateConfig(kind="piml-a", outputs=("CL", "Cm", "power"), **SMALL)
+    sur = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(2))
+    y_p = np.asarray(jax.jit(jax.vmap(sur.physics_outputs))(x))
+    y_t = y_p * np.array([1.3, 0.8, 1.1]) + np.array([0.05, -0.02, 300.0])
+    cal = _calibrate(sur, x, y_t)
+    assert np.abs(np.asarray(cal.calibration)).max() > 0.1
+    err = np.abs(np.asarray(jax.jit(jax.vmap(cal.learned))(x)) - y_t).max(axis=0)
+    assert np.all(err < 1e-9 * np.abs(y_t).max(axis=0)), err
+    fit, pen = eqx.filter_jit(_loss_terms)(cal, x, y_t, None)
+    assert float(fit) < 1e-18 and float(pen) == 0.0
+
+
+def test_a_recalibrated_piml_a_is_format_4_and_older_files_load_without_one(
+        tmp_path, default_model, data):
+    import hashlib
+    import io
+
+    from test_safety import _rehash
+
+    x, y = data
+    cfg = SurrogateConfig(kind="piml-a", outputs=("CL", "Cm", "power"), **SMALL)
+    sur = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(2))
+    # no recalibration: the format older readers know, and it loads with none
+    d2 = save_model(sur, tmp_path / "plain")
+    assert json.loads((d2 / "model.json").read_text())["format_version"] == 2
+    assert not np.any(np.asarray(load_model(d2).calibration))
+    # with one: version 4, so a reader that predates it refuses the file
+    cal = sur.calibration.at[1].set(0.5).at[0, 2].set(-0.1)
+    d4 = save_model(eqx.tree_at(lambda m: m.calibration, sur, cal), tmp_path / "cal")
+    meta = json.loads((d4 / "model.json").read_text())
+    assert meta["format_version"] == 4
+    np.testing.assert_array_equal(np.asarray(load_model(d4).calibration), np.asarray(cal))
+    # a version-4 file without its recalibration is refused, not read as "none"
+    with np.load(d4 / "weights.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "param.calibration"}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    (d4 / "weights.npz").write_bytes(buf.getvalue())
+    meta["weights_sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    (d4 / "model.json").write_text(json.dumps(meta))
+    _rehash(d4)
+    with pytest.raises(ModelFileError, match="calibration"):
+        load_model(d4)
+
+
 def test_a_model_of_the_inplane_physics_loads_onto_that_physics(tmp_path, data):
     # the physics' options are part of the model: loaded onto the default physics instead, the
     # same weights would predict other numbers without a word (that the option changes the

@@ -227,6 +227,12 @@ class _Physics(Surrogate):
 class PimlA(_Physics):
     transfer: eqx.nn.MLP
     correction: eqx.nn.MLP
+    # (2, k): per output, scale - 1 and offset of an affine recalibration of the normalised
+    # physics outputs (zeros: none). Unlike the correction network it is not held to zero by the
+    # correction penalty: a physics output with a systematic error over the whole box (the
+    # low-fidelity rotor's power, which ignores edgewise flow) gets it removed everywhere, not
+    # only near the rows (Kennedy and O'Hagan's scale-and-discrepancy form, 2000)
+    calibration: jax.Array
     gate: tuple = eqx.field(static=True, default=())  # per output: 1 learned, 0 physics
 
     def transfer_values(self, x):
@@ -259,9 +265,19 @@ class PimlA(_Physics):
         loads = m.airframe(op2, RotorState(thrust, torque, va * spinning, vt * spinning, gain))
         return _outputs(loads, loads.power, self.output_names)
 
+    def calibration_term(self, z_phys):
+        """The affine recalibration of the normalised physics outputs ``z_phys``."""
+        return self.calibration[0] * z_phys + self.calibration[1]
+
+    def network_term(self, x, z_phys):
+        """The correction network's part of the output correction (normalised units)."""
+        return self.correction(jnp.concatenate([self.x_norm(x), z_phys]))
+
     def correction_term(self, x, y_phys):
-        """The output correction in normalised units (0: the physics is left alone)."""
-        return self.correction(jnp.concatenate([self.x_norm(x), self.y_norm(y_phys)]))
+        """The output correction in normalised units (0: the physics is left alone):
+        recalibration plus network."""
+        z = self.y_norm(y_phys)
+        return self.calibration_term(z) + self.network_term(x, z)
 
     def learned(self, x):
         """Outputs before the physics gate: physics on the transfer values, corrected."""
@@ -273,9 +289,9 @@ class PimlA(_Physics):
 
     def trainable(self):
         f = jax.tree.map(lambda _: False, self)
-        return eqx.tree_at(lambda m: (m.transfer, m.correction), f,
+        return eqx.tree_at(lambda m: (m.transfer, m.correction, m.calibration), f,
                            replace=(jax.tree.map(eqx.is_array, self.transfer),
-                                    jax.tree.map(eqx.is_array, self.correction)))
+                                    jax.tree.map(eqx.is_array, self.correction), True))
 
 
 class PimlB(_Physics):
@@ -362,4 +378,4 @@ def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | N
     return PimlA(xn, yn, cfg, model, tn,
                  _mlp(8, 9, cfg.width, cfg.depth, cfg.activation, k1),
                  _mlp(8 + n_out, n_out, cfg.correction_width, cfg.correction_depth,
-                      cfg.activation, k2, zero_last=True))
+                      cfg.activation, k2, zero_last=True), jnp.zeros((2, n_out)))

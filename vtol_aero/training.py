@@ -55,7 +55,11 @@ MODEL_FORMAT = 2  # 2: model.json carries a sha256 of its own content
 # only where they differ from the defaults, so a reader that knows only version 2 refuses the
 # file instead of loading it onto the default physics; both versions are read
 PHYSICS_FORMAT = 3
-READABLE_FORMATS = (MODEL_FORMAT, PHYSICS_FORMAT)
+# 4: a PIML-A with a recalibration of its physics outputs (weights.npz holds
+# param.calibration), so a reader that predates it refuses the file instead of predicting
+# without it; files of versions 2 and 3 load with no recalibration, as they were trained
+CALIBRATION_FORMAT = 4
+READABLE_FORMATS = (MODEL_FORMAT, PHYSICS_FORMAT, CALIBRATION_FORMAT)
 DEFAULT_PHYSICS = {"inplane_force": False, "n_stations": 16}
 # AdamW weight decay by kind, chosen by 3-fold cross-validation on the bundled trim data's
 # training rows (ANN: 150 x 4 at 1e-4 / 1e-2 / 0.1 / 1 / 3 / 10 gave held-out losses 0.211 /
@@ -111,16 +115,17 @@ class History:
 
 def _loss_terms(sur: Surrogate, x, y, aux):
     """(fit loss, regularisation penalty): mean squared error of the normalised outputs and,
-    for PIML-A, the mean square of the output correction and of the transfer values' departure
-    from their pretrained values ``aux`` (normalised units)."""
+    for PIML-A, the mean square of the correction network's output and of the transfer values'
+    departure from their pretrained values ``aux`` (normalised units; the recalibration is free)."""
     if isinstance(sur, PimlB):
         pred = jax.vmap(sur.from_rotors)(x, aux)
         return jnp.mean((sur.y_norm(pred) - sur.y_norm(y)) ** 2), 0.0
     if isinstance(sur, PimlA):
-        y_phys = jax.vmap(sur.physics_outputs)(x)
-        c = jax.vmap(sur.correction_term)(x, y_phys)
-        fit = jnp.mean((sur.y_norm(y_phys) + c - sur.y_norm(y)) ** 2)
-        pen = jnp.mean(c**2)
+        z_phys = sur.y_norm(jax.vmap(sur.physics_outputs)(x))
+        c_net = jax.vmap(sur.network_term)(x, z_phys)
+        c = jax.vmap(sur.calibration_term)(z_phys) + c_net
+        fit = jnp.mean((z_phys + c - sur.y_norm(y)) ** 2)
+        pen = jnp.mean(c_net**2)  # the recalibration is not held to zero
         if aux is not None:
             t = jax.vmap(lambda xi: sur.transfer(sur.x_norm(xi)))(x)
             pen = pen + jnp.mean((t - aux) ** 2)
@@ -208,6 +213,19 @@ def _anchors(sur: PimlA, xa):
     return xa, t0, z0
 
 
+def _calibrate(sur: PimlA, x, y):
+    """Start PIML-A's recalibration at the least-squares line, per output, from its physics
+    outputs to the data on the fitted rows (normalised units), so that early stopping, which
+    often picks a step in the first hundred, does not stop it half way."""
+    z_p = np.asarray(sur.y_norm(jax.jit(jax.vmap(sur.physics_outputs))(x)))
+    z_t = np.asarray(sur.y_norm(y))
+    cal = np.zeros((2, z_p.shape[1]))
+    for j in range(z_p.shape[1]):
+        a = np.stack([z_p[:, j], np.ones(len(z_p))], axis=1)
+        cal[:, j] = np.linalg.lstsq(a, z_t[:, j] - z_p[:, j], rcond=None)[0]
+    return eqx.tree_at(lambda m: m.calibration, sur, jnp.asarray(cal))
+
+
 def _anchor_penalty(sur: PimlA, anchors):
     xa, t0, z0 = anchors
     xz = jax.vmap(sur.x_norm)(xa)
@@ -253,6 +271,8 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
 
     xf, yf = jnp.asarray(x[i_fit]), jnp.asarray(y[i_fit])
     xs, ys = jnp.asarray(x[i_stop]), jnp.asarray(y[i_stop])
+    if isinstance(sur, PimlA):
+        sur = _calibrate(sur, xf, yf)
     aux_f, aux_s = _aux(sur, xf), (_aux(sur, xs) if n_stop else None)
     params, static = eqx.partition(sur, sur.trainable())
     sched = optax.cosine_decay_schedule(tc.learning_rate, tc.steps,
@@ -457,6 +477,14 @@ def physics_options(model: LowFidelityModel | None) -> dict:
     return {"inplane_force": bool(model.inplane), "n_stations": n_st}
 
 
+def _format_version(sur: Surrogate, options: dict) -> int:
+    """The oldest format that describes ``sur`` fully (older readers can then still load it)."""
+    cal = getattr(sur, "calibration", None)
+    if cal is not None and np.any(np.asarray(cal) != 0.0):
+        return CALIBRATION_FORMAT
+    return MODEL_FORMAT if options == DEFAULT_PHYSICS else PHYSICS_FORMAT
+
+
 def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None:
     """Write one model's files into ``folder`` (a new, empty staging folder)."""
     from . import __version__
@@ -469,7 +497,7 @@ def _write_model(sur: Surrogate, folder: Path, history, extra, aircraft) -> None
     options = physics_options(phys)
     meta = {
         "format": "vtol-aero surrogate",
-        "format_version": MODEL_FORMAT if options == DEFAULT_PHYSICS else PHYSICS_FORMAT,
+        "format_version": _format_version(sur, options),
         "vtol_aero_version": __version__, "config": sur.config.to_json(),
         "inputs": list(PAPER_INPUTS), "outputs": list(sur.output_names),
         "aircraft": {"source": ac.source, "sha256": ac.sha256} if ac else None,
@@ -702,6 +730,9 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
     new = []
     for path, leaf in paths:
         k = "param" + jax.tree_util.keystr(path)
+        if (k == "param.calibration" and k not in flat
+                and meta.get("format_version") != CALIBRATION_FORMAT):
+            flat[k] = np.zeros(np.shape(leaf))  # saved before PIML-A had a recalibration
         if k not in flat or flat[k].shape != np.shape(leaf):
             raise ModelFileError(f"{w_p}: array {k} missing or of the wrong shape for a "
                                  f"{cfg.kind} of this architecture. Fix: retrain.")
