@@ -33,8 +33,12 @@ def main():
     ap.add_argument("--ann-steps", type=int, default=4000)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--cv", action="store_true", help="5-fold cross-validation x seeds too")
-    ap.add_argument("--out", default="docs/results.md")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "docs" /
+                                         "results.md"))
     args = ap.parse_args()
+    if not Path(args.out).parent.is_dir():  # before minutes of training, not after
+        ap.error(f"--out {args.out}: its folder does not exist. Fix: give a path in an existing "
+                 "folder (the default is the repository's docs/results.md).")
     t_start = time.perf_counter()
     ds = bundled("paper")
     outs = ds.output_names
