@@ -6,8 +6,9 @@ reference model drawn with a seed the project never used for anything else (issu
     python benchmarks/bench_fresh_test.py --test fresh.csv      # a test set made beforehand
 
 Prints the RMSE per output (coefficients on q_ref, power in W), the mean over the training seeds,
-for the bare low-fidelity model, the ANN, PIML-B and PIML-A, and marks the best per output. The
-test rows are never seen in training or in any selection.
+for the bare low-fidelity model, the ANN, PIML-B and PIML-A, and marks the best per output; then
+the spread of each over the seeds. The test rows are never seen in training or in any
+selection.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main():
     x, y = tr.inputs, tr.columns(outputs)
     xt, yt = test.inputs, test.columns(outputs)
     table = {"lowfi": rmse(build(SurrogateConfig(kind="lowfi", outputs=outputs), x, y), xt, yt)}
+    spread = {}
     for kind in args.kinds.split(","):
         runs = []
         for seed in range(args.seeds):
@@ -53,6 +55,7 @@ def main():
             print(f"  {kind} seed {seed}: {hist.stopped}, {hist.time_s:.0f} s, gate "
                   f"{hist.gate}", flush=True)
         table[kind] = np.mean(runs, axis=0)
+        spread[kind] = np.std(runs, axis=0)
     best = np.argmin(np.array(list(table.values())), axis=0)
     print(f"\nRMSE on {len(xt)} fresh reference rows (seed {args.test_seed}), trained on "
           f"{len(x)} train rows of {ds.source}, mean of {args.seeds} seeds")
@@ -61,6 +64,11 @@ def main():
     for i, (name, r) in enumerate(table.items()):
         cells = [f"**{v:.4g}**" if best[j] == i else f"{v:.4g}" for j, v in enumerate(r)]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\nSpread over the training seeds (standard deviation of the RMSE):")
+    print("| model | " + " | ".join(outputs) + " |")
+    print("|---|" + "---:|" * len(outputs))
+    for name, r in spread.items():
+        print(f"| {name} | " + " | ".join(f"{v:.3g}" for v in r) + " |")
 
 
 if __name__ == "__main__":
