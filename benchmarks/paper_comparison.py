@@ -11,6 +11,7 @@ scored on its validation rows, which no model sees before scoring.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -24,6 +25,7 @@ from vtol_aero.training import Ensemble, TrainConfig, kfold, rmse, train
 
 KINDS = ("lowfi", "ann", "piml-b", "piml-a")
 KEEP_MARKER = "<!-- sections below are written by other benchmarks and kept -->"
+CV_HEADING = "## 5-fold cross-validation"
 
 
 def main():
@@ -124,16 +126,22 @@ def main():
         for j, o in enumerate(outs):
             lines.append(f"| {o} | " + " | ".join(
                 f"{cv[k][..., j].mean():.4g} ({cv[k][..., j].std():.2g})" for k in KINDS) + " |")
-    else:
-        lines += ["", "## 5-fold cross-validation", "", "Not run in this report (pass `--cv`; "
-                  "about 45 trainings)."]
-    # sections other benchmarks keep below the marker (benchmarks/bench_verify.py) survive
     out = Path(args.out)
-    kept = ""
-    if out.is_file() and KEEP_MARKER in out.read_text(encoding="utf-8"):
-        kept = out.read_text(encoding="utf-8").split(KEEP_MARKER, 1)[1]
-    out.write_text("\n".join(lines) + "\n" + (KEEP_MARKER + kept if kept else ""),
+    old = out.read_text(encoding="utf-8") if out.is_file() else ""
+    if not args.cv:
+        # an earlier run's cross-validation (it states its own date) stays until --cv redoes it
+        head = old.split(KEEP_MARKER, 1)[0]
+        if CV_HEADING in head:
+            lines += ["", CV_HEADING + head.split(CV_HEADING, 1)[1].rstrip()]
+        else:
+            lines += ["", CV_HEADING, "", "Not run in this report (pass `--cv`; about 45 "
+                      "trainings)."]
+    # sections other benchmarks keep below the marker (benchmarks/bench_verify.py) survive
+    kept = old.split(KEEP_MARKER, 1)[1] if KEEP_MARKER in old else ""
+    tmp = out.with_name(out.name + ".tmp")  # written whole, then renamed over the old file
+    tmp.write_text("\n".join(lines) + "\n" + (KEEP_MARKER + kept if kept else ""),
                    encoding="utf-8")
+    os.replace(tmp, out)
     print("\n".join(lines))
 
 
