@@ -22,6 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from .aircraft import Air, Rotor
 
@@ -30,9 +31,12 @@ __all__ = ["RotorParams", "RotorSolution", "build_rotor_params", "stack_rotor_pa
            "reverse_flow_floor", "N_AZIMUTH"]
 
 _N_SCAN = 16  # bracket scan points per station (bracket ~ 0.1-0.3 rad)
-# Safeguarded Newton steps in the bracket: 5 converge every in-box row to 1e-14; the last two
-# are for stopped rotors in strong axial flow, where some steps fall back to halving.
-_N_NEWTON = 7
+# Safeguarded Newton steps in the bracket, at most: 5 converge every in-box row to 1e-14; the
+# rest are for stopped rotors in strong axial flow, where some steps fall back to halving. The
+# loop stops early once no station's angle moved by more than _PSI_TOL [rad] in a step (3 or 4
+# steps at a typical point).
+_N_NEWTON = 10
+_PSI_TOL = 1e-13
 _OMEGA_FLOOR = 60.0  # rad/s: below ~600 RPM the blade is solved at a floor speed, loads scaled
 
 
@@ -203,7 +207,16 @@ def _solve_psi_impl(theta):
         inside = ((step >= a) & (step <= b)) | (jnp.abs(step - psi) <= 1e-12)
         return jnp.where(inside, step, 0.5 * (a + b)), a, b
 
-    psi, _, _ = jax.lax.fori_loop(0, _N_NEWTON, safe_newton, (a + t * (b - a), a, b))
+    def step(state):
+        i, psi, a, b, _ = state
+        new, a, b = safe_newton(i, (psi, a, b))
+        return i + 1, new, a, b, jnp.max(jnp.abs(new - psi))
+
+    def going(state):
+        return (state[0] < _N_NEWTON) & (state[4] > _PSI_TOL)
+
+    start = (0, a + t * (b - a), a, b, jnp.asarray(jnp.inf, dtype=a.dtype))
+    psi = jax.lax.while_loop(going, step, start)[1]
     return jnp.where(found, psi, grid[k_best, cols])
 
 
@@ -212,16 +225,37 @@ def _solve_psi(theta):
     return _solve_psi_impl(theta)
 
 
-@_solve_psi.defjvp
 def _solve_psi_jvp(primals, tangents):
     (theta,), (dtheta,) = primals, tangents
     psi = _solve_psi(theta)
     r_psi = jax.jvp(lambda q: _residual(q, theta), (psi,), (jnp.ones_like(psi),))[1]
-    r_theta = jax.jvp(lambda th: _residual(psi, th), (theta,), (dtheta,))[1]
+    # R_theta dtheta over the perturbed inputs only. The rule is given symbolic zeros for the
+    # rest (the blade's parameters and the air, in a derivative with respect to the operating
+    # point): XLA cannot drop x * 0 in floating point, so instantiated zeros would carry a
+    # derivative through every parameter of the polar and the tip loss (0.2 ms of the model's
+    # 8-direction Jacobian).
+    leaves, tree = jax.tree.flatten(theta)
+    d_leaves = jax.tree.leaves(dtheta, is_leaf=lambda t: isinstance(t, SymbolicZero))
+    moved = [i for i, t in enumerate(d_leaves) if not isinstance(t, SymbolicZero)]
+
+    def residual_of(*x):
+        full = list(leaves)
+        for i, xi in zip(moved, x):
+            full[i] = xi
+        return _residual(psi, jax.tree.unflatten(tree, full))
+
+    if moved:
+        r_theta = jax.jvp(residual_of, tuple(leaves[i] for i in moved),
+                          tuple(d_leaves[i] for i in moved))[1]
+    else:
+        r_theta = jnp.zeros_like(psi)
     # Implicit function theorem, station by station. R_psi > 0 at a bracketed root; the guard only
     # matters at a fallback point (no bracket), where it keeps the tangent finite.
     r_psi = jnp.where(jnp.abs(r_psi) > 1e-9, r_psi, jnp.where(r_psi >= 0, 1e-9, -1e-9))
     return psi, -r_theta / r_psi
+
+
+_solve_psi.defjvp(_solve_psi_jvp, symbolic_zeros=True)
 
 
 def omega_floor(omega):

@@ -32,7 +32,7 @@ from .vlm import (
     build_vortex_lattice,
     horseshoe_influence,
     panel_forces,
-    solve_circulation,
+    solve_lattice,
 )
 
 __all__ = ["OperatingPoint", "RotorState", "Loads", "LowFidelityModel", "COEFFICIENTS",
@@ -313,8 +313,8 @@ class LowFidelityModel(eqx.Module):
             v_strip = jax.ops.segment_sum(vl.panel_weight[:, None] * v_on, vl.strip,
                                           num_segments=vl.n_strips)
             theta = vl.theta0 + vl.control_gain @ op.deflection
-            gamma = solve_circulation(vl, v_cp, theta)
-            f_panel, _ = panel_forces(vl, gamma, v_mid, rho)
+            gamma, v_ind = solve_lattice(vl, v_cp, theta)
+            f_panel, _ = panel_forces(vl, gamma, v_mid, rho, v_ind)
             # profile drag strip by strip, on the local onset velocity (freestream + slipstream)
             f_strip = jax.ops.segment_sum(f_panel, vl.strip, num_segments=vl.n_strips)
             v2 = jnp.sum(v_strip**2, axis=1) + 1e-6

@@ -55,7 +55,7 @@ from .vlm import (
     build_vortex_lattice,
     panel_forces,
     rotated_normals,
-    solve_circulation,
+    solve_lattice,
 )
 
 __all__ = ["ReferenceModel", "ReferenceDiagnostics", "section_polar_nonlinear",
@@ -391,8 +391,8 @@ class ReferenceModel(eqx.Module):
 
         def lattice(delta, state):
             v_on, theta, _, _, q_s = state
-            gamma = solve_circulation(vl, v_on, theta + delta[vl.strip])
-            f_panel, _ = panel_forces(vl, gamma, v_on, rho)
+            gamma, v_ind = solve_lattice(vl, v_on, theta + delta[vl.strip])
+            f_panel, _ = panel_forces(vl, gamma, v_on, rho, v_ind)
             f_strip = jax.ops.segment_sum(f_panel, vl.strip, num_segments=vl.n_strips)
             return jnp.sum(f_strip * n_s, axis=1) / (q_s * area), f_panel
 

@@ -3,9 +3,11 @@ with bound legs on the panels' quarter chords, control points at three-quarter c
 legs along body +x.
 
 The normal-wash influence matrix uses the planform normals, so it depends on the geometry alone;
-its LU factors and the bound-leg velocity influences are computed once in
-:func:`build_vortex_lattice` and reused for every evaluation. Incidence, camber and deflections
-enter the right-hand side through rotated normals (AVL's small-angle treatment).
+its LU factors, the bound-leg velocity influences and, for a fixed lattice, the inverse stacked
+with those velocities per unit normal wash are computed once in :func:`build_vortex_lattice` and
+reused for every evaluation (:func:`solve_lattice`: one matrix-vector product). Incidence,
+camber and deflections enter the right-hand side through rotated normals (AVL's small-angle
+treatment).
 
 Singularities are guarded with a vortex core of radius ``core`` [m] applied to the perpendicular
 distance, so a point on a filament gets a finite, smooth velocity; as in AVL, the core is tiny
@@ -29,6 +31,7 @@ __all__ = [
     "horseshoe_influence",
     "rotated_normals",
     "solve_circulation",
+    "solve_lattice",
     "panel_forces",
     "trefftz_plane",
 ]
@@ -117,6 +120,13 @@ class VortexLattice(eqx.Module):
     w_mid: jax.Array  # (3N, N): row k N + i = velocity component k at bound midpoint i per unit
     # circulation j (a plain matrix, so an evaluation is one matrix-vector product)
     n_strips: int = eqx.field(static=True)
+    # (4N, N), for a lattice whose geometry stays fixed (None for one rebuilt in a derivative):
+    # rows 0..N-1 the influence matrix's inverse (circulation per unit normal wash), rows N..4N-1
+    # w_mid times it (velocity at the bound midpoints, x y z blocks). A solve is then one
+    # matrix-vector product instead of two triangular solves and a second product, and jax's
+    # lu_solve, which turns the pivots into a permutation with an N-step loop at every call, is
+    # not run (a third of the model's value + Jacobian time, benchmarks/bench_lowfi.py)
+    response: jax.Array | None = None
 
 
 # AVL's inter-component vortex core (its VRCOREW default): a vortex of one component seen from
@@ -127,11 +137,12 @@ COMPONENT_CORE_WIDTHS = 2.0
 
 
 def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> VortexLattice:
-    """Assemble and factorise the influence matrix once for a lattice geometry (see
-    :func:`assemble_vortex_lattice`)."""
+    """Assemble and factorise the influence matrix once for a lattice geometry, and keep its
+    inverse for the evaluations that follow (see :func:`assemble_vortex_lattice`)."""
     arrays = {k: getattr(geom, k) for k in _ARRAY_FIELDS}
     # compiled once per panel count (run eagerly, its many small operations cost more)
-    return _assemble_compiled(arrays, geom.strip, geom.component, geom.n_strips, core=core)
+    return _assemble_compiled(arrays, geom.strip, geom.component, geom.n_strips, core=core,
+                              inverse=True)
 
 
 # the array fields of LatticeGeometry that assemble_vortex_lattice reads
@@ -141,7 +152,7 @@ _ARRAY_FIELDS = ("a", "b", "cp", "normal0", "span_dir", "hinge_axis", "theta0", 
 
 
 def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
-                            core=None) -> VortexLattice:
+                            core=None, inverse: bool = False) -> VortexLattice:
     """Assemble and factorise the influence matrix of a lattice's arrays (pure JAX in the arrays:
     jit it, differentiate it; ``strip`` and ``component`` (N,) are fixed integer arrays).
 
@@ -150,7 +161,11 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
     another component with :data:`COMPONENT_CORE_WIDTHS` times the sending strip's width in the
     y-z plane (AVL's rule, ``avl_doc.txt``: "AVL relaxes this requirement by employing a finite
     core size for each vortex on a surface which is influencing a control point in another
-    surface")."""
+    surface").
+
+    ``inverse=True`` also keeps the influence matrix's inverse and the bound-midpoint velocities
+    per unit normal wash (:attr:`VortexLattice.response`), for a lattice that many solves will
+    share; a lattice rebuilt for each solve skips them."""
     j = jnp.asarray
     a, b, cp = j(arrays["a"]), j(arrays["b"]), j(arrays["cp"])
     mid = 0.5 * (a + b)
@@ -173,6 +188,10 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
     aic = vx * n0[:, 0:1] + vy * n0[:, 1:2] + vz * n0[:, 2:3]
     lu, piv = jax.scipy.linalg.lu_factor(aic)
     w_mid = jnp.concatenate(horseshoe_influence(mid, a, b, far, core4))  # (3N, N), x y z blocks
+    response = None
+    if inverse:
+        inv = jax.scipy.linalg.lu_solve((lu, piv), jnp.eye(aic.shape[0]))
+        response = jnp.concatenate([inv, w_mid @ inv])
     return VortexLattice(
         a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(arrays["span_dir"]),
         hinge_axis=j(arrays["hinge_axis"]), theta0=j(arrays["theta0"]),
@@ -184,10 +203,11 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         strip_cl_max=j(arrays["strip_cl_max"]), aic_lu=lu, aic_piv=piv,
         w_mid=w_mid,
         n_strips=int(n_strips),
+        response=response,
     )
 
 
-_assemble_compiled = jax.jit(assemble_vortex_lattice, static_argnames=("n_strips",))
+_assemble_compiled = jax.jit(assemble_vortex_lattice, static_argnames=("n_strips", "inverse"))
 
 
 def rotated_normals(vl: VortexLattice, theta):
@@ -200,21 +220,46 @@ def rotated_normals(vl: VortexLattice, theta):
     return n0 * jnp.cos(theta)[:, None] + jnp.cross(vl.hinge_axis, n0) * jnp.sin(theta)[:, None]
 
 
+def _normal_wash(vl: VortexLattice, v_cp, theta):
+    return -jnp.sum(v_cp * rotated_normals(vl, theta), axis=-1)
+
+
 def solve_circulation(vl: VortexLattice, v_cp, theta):
     """Circulations (N,) that cancel the normal flow at the control points.
 
     ``v_cp`` (N, 3): onset velocity at the control points (freestream + slipstream) [m/s].
     """
-    rhs = -jnp.sum(v_cp * rotated_normals(vl, theta), axis=-1)
+    rhs = _normal_wash(vl, v_cp, theta)
+    if vl.response is not None:
+        return vl.response[: rhs.shape[-1]] @ rhs
     return jax.scipy.linalg.lu_solve((vl.aic_lu, vl.aic_piv), rhs)
 
 
-def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho):
+def solve_lattice(vl: VortexLattice, v_cp, theta):
+    """Circulations (N,) as :func:`solve_circulation`, and the velocity (N, 3) they induce at the
+    bound-leg midpoints [m/s] (what :func:`panel_forces` adds to the onset velocity). With a
+    fixed lattice's :attr:`VortexLattice.response`, both come from one matrix-vector product."""
+    rhs = _normal_wash(vl, v_cp, theta)
+    n = rhs.shape[-1]
+    if vl.response is not None:
+        out = vl.response @ rhs
+        gamma, w = out[:n], out[n:]
+    else:
+        gamma = jax.scipy.linalg.lu_solve((vl.aic_lu, vl.aic_piv), rhs)
+        w = vl.w_mid @ gamma
+    return gamma, w.reshape(3, n).T
+
+
+def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho, v_induced=None):
     """Kutta-Joukowski force on each bound leg with the local velocity (onset + induced).
 
+    ``v_induced`` (N, 3): the lattice's own velocity at the bound midpoints, if already known
+    (:func:`solve_lattice`); by default it is computed from ``gamma``.
     Returns (forces (N, 3) [N], local velocity at the bound midpoints (N, 3) [m/s]).
     """
-    v_local = v_mid_onset + (vl.w_mid @ gamma).reshape(3, -1).T
+    if v_induced is None:
+        v_induced = (vl.w_mid @ gamma).reshape(3, -1).T
+    v_local = v_mid_onset + v_induced
     return rho * gamma[:, None] * jnp.cross(v_local, vl.b - vl.a), v_local
 
 
