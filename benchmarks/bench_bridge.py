@@ -4,7 +4,9 @@
 
 Rows:
 - Per-call overhead of the bridged function against the raw jitted JAX call, for one point, for
-  its Jacobian, and for a 200-point batch.
+  its Jacobian, and for a 200-point batch. The one-point rows are measured twice: called by
+  CasADi (the callback mapped serially over 500 distinct points in one call, as IPOPT's calls
+  come from C++) and called from Python (which adds CasADi's own Python call, about 25 us).
 - One 200-point NLP solved three ways in the same run, all with IPOPT's L-BFGS Hessian (median
   of three solves after a first one that loads IPOPT; building the solver is not timed):
   - the batched callback (one Python round trip per evaluation);
@@ -100,27 +102,41 @@ def main():
     rng_j = np.random.default_rng(9)
     jitter = rng_j.random  # a new point each call: no cache hit
 
-    # per-call overhead
+    # per-call overhead. From Python, a CasADi call itself costs about 25 us before the callback
+    # runs; IPOPT calls from C++, so the overhead it sees is measured by mapping the callback
+    # serially over K distinct points in one CasADi call (as an NLP's Function.map does)
     fj = jax.jit(f)
     jj = jax.jit(jax.jacfwd(f))
     x1 = np.array([0.1, -0.2, 0.3])
     cb = jax_function(f, 3, name="ann_overhead")
     xm = ca.MX.sym("x", 3)
     cb_jac = ca.Function("j", [xm], [ca.jacobian(cb(xm), xm)])
-    t_raw = timeit(lambda: np.asarray(fj(jnp.asarray(x1))))
+    t_raw = timeit(lambda: np.asarray(fj(x1)))  # numpy in, as the bridge passes it (a
+    # jnp.asarray first would add about 55 us)
+    t_rawj = timeit(lambda: np.asarray(jj(x1)))
     t_cb = timeit(lambda: cb(x1 + jitter() * 1e-9))
-    t_rawj = timeit(lambda: np.asarray(jj(jnp.asarray(x1))))
     t_cbj = timeit(lambda: cb_jac(x1 + jitter() * 1e-9))
-    rows.append(("one point: raw JAX", f"{t_raw * 1e6:.1f} us", ""))
-    rows.append(("one point: bridged", f"{t_cb * 1e6:.1f} us",
+    K = 500
+    val_map = ca.Function("v", [xm], [cb(xm)]).map(K, "serial")
+    # the Jacobian callback alone (an MX expression's jacobian() also evaluates the value first)
+    jac_map = cb.jacobian().map(K, "serial")
+    xs = x1[:, None] + 1e-3 * np.random.default_rng(2).random((3, K))  # a new point each call
+    t_mv = timeit(lambda: val_map(xs), repeat=5) / K
+    t_mj = timeit(lambda: jac_map(xs, np.zeros((2, K))), repeat=5) / K
+    rows.append(("one point: raw JAX", f"{t_raw * 1e6:.1f} us", "jitted call, numpy in and out"))
+    rows.append(("one point: bridged, called by CasADi", f"{t_mv * 1e6:.1f} us",
+                 f"overhead {(t_mv - t_raw) * 1e6:.1f} us (target <= 20)"))
+    rows.append(("one point: bridged, called from Python", f"{t_cb * 1e6:.1f} us",
                  f"overhead {(t_cb - t_raw) * 1e6:.1f} us"))
     rows.append(("Jacobian: raw JAX", f"{t_rawj * 1e6:.1f} us", ""))
-    rows.append(("Jacobian: bridged", f"{t_cbj * 1e6:.1f} us",
+    rows.append(("Jacobian: bridged, called by CasADi", f"{t_mj * 1e6:.1f} us",
+                 f"overhead {(t_mj - t_rawj) * 1e6:.1f} us (target <= 60)"))
+    rows.append(("Jacobian: bridged, called from Python", f"{t_cbj * 1e6:.1f} us",
                  f"overhead {(t_cbj - t_rawj) * 1e6:.1f} us"))
     xb = np.random.default_rng(1).normal(size=(n, 3))
     fbj = jax.jit(jax.vmap(f))
     fbc = jax_function(f, 3, batch=n, name="ann_batch_overhead")
-    t_rawb = timeit(lambda: np.asarray(fbj(jnp.asarray(xb))))
+    t_rawb = timeit(lambda: np.asarray(fbj(xb)))
     t_cbb = timeit(lambda: fbc(xb.ravel() + jitter() * 1e-9))
     rows.append((f"{n} points: raw JAX (vmap)", f"{t_rawb * 1e6:.1f} us", ""))
     rows.append((f"{n} points: bridged batch", f"{t_cbb * 1e6:.1f} us",

@@ -140,10 +140,6 @@ class _Kernels:
                                        cols2[order2].tolist())
         self.order2 = order2
 
-    def points(self, x):
-        x = x.full() if isinstance(x, ca.DM) else np.asarray(x, dtype=np.float64)
-        return x.reshape(self.N, self.n)
-
     def _key(self, x):  # the point, and which arrays it was evaluated with
         return (x.tobytes(), self.box.version)
 
@@ -203,26 +199,33 @@ class JaxCallback(ca.Callback):
             return k.sp2
         return ca.Sparsity(nnz_rows, k.N * k.m)
 
-    # -- evaluation
-    def eval(self, arg):
+    # -- evaluation: on CasADi's own buffers (no DM built per call; a DM from a numpy array
+    # alone costs about 20 us, more than the rest of a call)
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
         t0 = time.perf_counter()
         try:
-            return self._eval(arg)
+            self._eval_buffer(arg, res)
+            return 0
         finally:
             self.k.calls[self.level] += 1
             self.k.seconds[self.level] += time.perf_counter() - t0
 
-    def _eval(self, arg):
+    def _eval_buffer(self, arg, res):
         k = self.k
-        x = k.points(arg[0])
+        # a copy: JAX may alias a numpy array it is given, and CasADi reuses its buffers
+        x = np.frombuffer(arg[0], dtype=np.float64).reshape(k.N, k.n).copy()
+        out = np.frombuffer(res[0], dtype=np.float64)
         if self.level == 0:
-            return [k.value(x).reshape(-1, 1)]
-        if self.level == 1:
-            return [ca.DM(k.sp1, k.jacobian(x).ravel()[k.order1])]
-        k.computed[2] += 1
-        H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
-        nnz_rows = k.N * k.m * k.N * k.n
-        return [ca.DM(k.sp2, H.ravel()[k.order2]), ca.DM(nnz_rows, k.N * k.m)]
+            out[:] = k.value(x).ravel()
+        elif self.level == 1:
+            out[:] = k.jacobian(x).ravel()[k.order1]
+        else:
+            k.computed[2] += 1
+            H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+            out[:] = H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
 
     def usage(self) -> dict:
         """Callback calls, evaluations (the calls that the last-point cache did not answer) and
