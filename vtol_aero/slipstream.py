@@ -77,5 +77,17 @@ def slipstream_velocity(points, hub, axis, radius, v_axial, v0, vt, spin):
     cross = (om[1] * radial[2] - om[2] * radial[1],
              om[2] * radial[0] - om[0] * radial[2],
              om[0] * radial[1] - om[1] * radial[0])
-    return jnp.stack([jnp.sum(axial * down[i] + swirl_rate * cross[i], axis=0) for i in range(3)],
+
+    def over_rotors(a):  # (n, M) -> (M,)
+        # a few rotors are added one by one, which XLA fuses with the arithmetic above; as a
+        # reduction they became a separate, slower contraction (108 us of the model's
+        # 8-direction Jacobian for the two tilt rotors, about a tenth of it)
+        if not 0 < a.shape[0] <= 8:
+            return jnp.sum(a, axis=0)
+        out = a[0]
+        for k in range(1, a.shape[0]):
+            out = out + a[k]
+        return out
+
+    return jnp.stack([over_rotors(axial * down[i] + swirl_rate * cross[i]) for i in range(3)],
                      axis=1)

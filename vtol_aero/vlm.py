@@ -221,7 +221,10 @@ def rotated_normals(vl: VortexLattice, theta):
 
 
 def _normal_wash(vl: VortexLattice, v_cp, theta):
-    return -jnp.sum(v_cp * rotated_normals(vl, theta), axis=-1)
+    n = rotated_normals(vl, theta)
+    # the dot product written out: as a sum over the last axis, XLA made it a separate
+    # contraction that took an eighth of the model's value + Jacobian time
+    return -(v_cp[..., 0] * n[..., 0] + v_cp[..., 1] * n[..., 1] + v_cp[..., 2] * n[..., 2])
 
 
 def solve_circulation(vl: VortexLattice, v_cp, theta):
