@@ -42,6 +42,15 @@ def contraction_ratio(x, R, v_axial, v0):
 def slipstream_velocity(points, hub, axis, radius, v_axial, v0, vt, spin):
     """Velocity added at ``points`` (M, 3) by the slipstreams of n rotors, summed [m/s].
 
+    How the rotors' tubes are summed is chosen for XLA's sake (the same values either way): a
+    reduction over an (n, M) array is compiled as a separate, slow contraction in forward mode
+    (108 us of CPU, a tenth of the model's 8-direction Jacobian, for the two tilt rotors); adding
+    the rows of that array one by one fuses, but its slices become pads in reverse mode (a
+    training step 36 -> 44 ms for the four hover rotors). So two rotors are added row by row,
+    and three to eight are computed tube by tube and added (training step 35 ms; the model's
+    batched Jacobian 0.77 ms a point against 1.03 with the reduction and 0.69 with row-by-row
+    adds for every group).
+
     Parameters (one entry per rotor; a single rotor may pass scalars and (3,) vectors)
     ----------
     hub, axis : (n, 3) disk centres [m] and unit thrust directions (the slipstream goes along -axis)
@@ -53,6 +62,21 @@ def slipstream_velocity(points, hub, axis, radius, v_axial, v0, vt, spin):
     The arithmetic is written component by component on (n, M) arrays so that XLA fuses it into a
     few loops; its forward-mode Jacobian costs about a tenth of a millisecond per 1000 points.
     """
+    hub = jnp.reshape(hub, (-1, 3))
+    axis = jnp.reshape(axis, (-1, 3))
+    n = hub.shape[0]
+    if 2 < n <= 8:
+        one = [jnp.reshape(jnp.broadcast_to(jnp.asarray(a), (n,)), (n,))
+               for a in (radius, v_axial, v0, vt, spin)]
+        v = 0.0
+        for k in range(n):
+            v = v + _tubes(points, hub[k:k + 1], axis[k:k + 1], *(a[k:k + 1] for a in one))
+        return v
+    return _tubes(points, hub, axis, radius, v_axial, v0, vt, spin)
+
+
+def _tubes(points, hub, axis, radius, v_axial, v0, vt, spin):
+    """:func:`slipstream_velocity` as one computation over (n, M) arrays."""
     hub = jnp.reshape(hub, (-1, 3))
     axis = jnp.reshape(axis, (-1, 3))
     col = lambda a: jnp.reshape(a, (-1, 1))  # noqa: E731  (n,) -> (n, 1) against (1, M)
@@ -77,17 +101,8 @@ def slipstream_velocity(points, hub, axis, radius, v_axial, v0, vt, spin):
     cross = (om[1] * radial[2] - om[2] * radial[1],
              om[2] * radial[0] - om[0] * radial[2],
              om[0] * radial[1] - om[1] * radial[0])
-
-    def over_rotors(a):  # (n, M) -> (M,)
-        # a few rotors are added one by one, which XLA fuses with the arithmetic above; as a
-        # reduction they became a separate, slower contraction (108 us of the model's
-        # 8-direction Jacobian for the two tilt rotors, about a tenth of it)
-        if not 0 < a.shape[0] <= 8:
-            return jnp.sum(a, axis=0)
-        out = a[0]
-        for k in range(1, a.shape[0]):
-            out = out + a[k]
-        return out
+    def over_rotors(a):  # (n, M) -> (M,): two rows added (fused), else a reduction
+        return a[0] + a[1] if a.shape[0] == 2 else jnp.sum(a, axis=0)
 
     return jnp.stack([over_rotors(axial * down[i] + swirl_rate * cross[i]) for i in range(3)],
                      axis=1)
