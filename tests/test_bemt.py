@@ -1,5 +1,6 @@
 """Propeller solver against momentum theory, and its implicit derivatives."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,6 +71,22 @@ def test_gradients_match_finite_differences(omega, v_axial):
     check_grads(f, (x0,), order=1, modes=("fwd", "rev"), atol=1e-5, rtol=1e-4, eps=1e-5)
     # second derivatives (the Hessian the trim problems ask for) are finite differences too
     check_grads(lambda x: f(x)[0], (x0,), order=2, modes=("fwd",), atol=1e-4, rtol=1e-3, eps=1e-4)
+
+
+def test_gradients_in_blade_parameters_match_finite_differences():
+    # The root's implicit derivative skips the inputs that carry no tangent; here the blade's
+    # chord and twist do carry one (a design derivative), as well as the rotor speed.
+    p0 = build_rotor_params(_rotor())
+
+    @jax.jit
+    def f(x):
+        p = eqx.tree_at(lambda q: (q.chord, q.beta), p0,
+                        (p0.chord * x[0], p0.beta + 0.1 * x[1]))
+        s = solve_rotor(p, 100.0 * x[2], 12.0, AIR)
+        return jnp.stack([s.thrust, s.torque, s.va_mean, s.vt_mean])
+
+    check_grads(f, (jnp.array([1.0, 0.0, 5.2]),), order=1, modes=("fwd", "rev"), atol=1e-5,
+                rtol=1e-4, eps=1e-5)
 
 
 def test_thrust_falls_with_advance_ratio_and_crosses_zero():

@@ -8,7 +8,13 @@ from conftest import wing_dict
 
 import vtol_aero
 from vtol_aero.lattice import build_lattice_geometry
-from vtol_aero.vlm import build_vortex_lattice, segment_velocity, solve_circulation, trefftz_plane
+from vtol_aero.vlm import (
+    build_vortex_lattice,
+    segment_velocity,
+    solve_circulation,
+    solve_lattice,
+    trefftz_plane,
+)
 
 
 def _model(d):
@@ -150,3 +156,23 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
                    for k in range(6)], axis=1)
     assert np.all(np.abs(fd).max(axis=0) > 1e-4)  # every parameter moves something
     np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)
+
+
+def test_fixed_lattice_response_matches_the_lu_solve():
+    # A fixed lattice solves with its stored inverse (one product for the circulations and the
+    # induced velocities); the LU factors solve the same system independently.
+    import equinox as eqx
+
+    m = vtol_aero.LowFidelityModel("default")
+    vl = m.vlm
+    assert vl.response is not None
+    lu_only = eqx.tree_at(lambda v: v.response, vl, None, is_leaf=lambda x: x is None)
+    rng = np.random.default_rng(0)
+    v = jnp.asarray(rng.normal(size=vl.cp.shape) + np.array([20.0, 0.0, 2.0]))
+    theta = vl.theta0 + 0.05 * jnp.asarray(rng.normal(size=vl.theta0.shape))
+    g1, w1 = jax.jit(solve_lattice)(vl, v, theta)
+    g2, w2 = jax.jit(solve_lattice)(lu_only, v, theta)
+    scale = float(jnp.max(jnp.abs(g2)))
+    assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * scale
+    assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
+    assert float(jnp.max(jnp.abs(solve_circulation(vl, v, theta) - g2))) < 1e-10 * scale
