@@ -632,3 +632,32 @@ def test_cli_transition_from_a_corridor_guess_writes_plot_and_csv(tmp_path, caps
     assert main(["transition", "--corridor", str(tmp_path / "bad.csv")]) == 2
     err = capsys.readouterr().err
     assert "not a corridor CSV" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("buffers", [True, False])
+def test_bridge_values_and_derivatives_match_jax_on_both_evaluation_paths(buffers, monkeypatch):
+    # The callbacks evaluate on CasADi's buffers (eval_buffer); a CasADi that does not call it
+    # gets the DM path (eval). Either way the values, the Jacobian and the Hessian are JAX's own.
+    from trim.bridge import JaxCallback
+
+    if not buffers:
+        monkeypatch.setattr(JaxCallback, "has_eval_buffer", lambda self: False)
+
+    def f(x):
+        return jnp.stack([jnp.sin(x[0]) * x[1], x[0] ** 2 + x[1] * x[2]])
+
+    cb = jax_function(f, 3, batch=2, name=f"paths_{buffers}")
+    x = np.array([0.3, -0.2, 0.5, 1.1, 0.4, -0.7])
+    xm = ca.MX.sym("x", 6)
+    jac = ca.Function("first", [xm], [ca.jacobian(cb(xm), xm)])
+    hes = ca.Function("second", [xm], [ca.hessian(cb(xm)[1], xm)[0]])
+    pts = x.reshape(2, 3)
+    want_y = np.concatenate([np.asarray(f(p)) for p in pts])
+    want_j = np.zeros((4, 6))
+    want_h = np.zeros((6, 6))
+    for i, p in enumerate(pts):
+        want_j[2 * i:2 * i + 2, 3 * i:3 * i + 3] = np.asarray(jax.jacfwd(f)(p))
+    want_h[0:3, 0:3] = np.asarray(jax.hessian(lambda p: f(p)[1])(pts[0]))
+    assert np.allclose(np.asarray(cb(x)).ravel(), want_y, rtol=1e-13, atol=1e-15)
+    assert np.allclose(np.asarray(jac(x)), want_j, rtol=1e-13, atol=1e-15)
+    assert np.allclose(np.asarray(hes(x)), want_h, rtol=1e-13, atol=1e-15)

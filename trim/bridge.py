@@ -214,18 +214,34 @@ class JaxCallback(ca.Callback):
             self.k.seconds[self.level] += time.perf_counter() - t0
 
     def _eval_buffer(self, arg, res):
-        k = self.k
         # a copy: JAX may alias a numpy array it is given, and CasADi reuses its buffers
-        x = np.frombuffer(arg[0], dtype=np.float64).reshape(k.N, k.n).copy()
-        out = np.frombuffer(res[0], dtype=np.float64)
+        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        np.frombuffer(res[0], dtype=np.float64)[:] = self._nonzeros(x)
+
+    def _nonzeros(self, x):
+        """The output's nonzeros (column-major) at the stacked points ``x``."""
+        k = self.k
+        x = x.reshape(k.N, k.n)
         if self.level == 0:
-            out[:] = k.value(x).ravel()
-        elif self.level == 1:
-            out[:] = k.jacobian(x).ravel()[k.order1]
-        else:
-            k.computed[2] += 1
-            H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
-            out[:] = H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
+            return k.value(x).ravel()
+        if self.level == 1:
+            return k.jacobian(x).ravel()[k.order1]
+        k.computed[2] += 1
+        H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+        return H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
+
+    def eval(self, arg):
+        """The same through DM arguments, for a CasADi that does not call ``eval_buffer``."""
+        t0 = time.perf_counter()
+        try:
+            nz = self._nonzeros(np.asarray(arg[0].full(), dtype=np.float64).ravel(order="F"))
+            out = [ca.DM(self.sparsity_out(0), nz)]
+            if self.level == 2:
+                out.append(ca.DM(self.sparsity_out(1)))
+            return out
+        finally:
+            self.k.calls[self.level] += 1
+            self.k.seconds[self.level] += time.perf_counter() - t0
 
     def usage(self) -> dict:
         """Callback calls, evaluations (the calls that the last-point cache did not answer) and
