@@ -11,7 +11,8 @@ alpha 5 deg, its span changed before every solve. Rows:
   chord, twist, sweep and dihedral (forward mode) in the next row;
 - vtol-aero, the file path: a changed aircraft file parsed, its lattice built in numpy and
   assembled by the compiled kernel (what a model does when it is constructed);
-- vtol-aero, fixed geometry: the cached LU factors, one solve (what each model evaluation does);
+- vtol-aero, fixed geometry: the stored inverse response, one solve (what each model evaluation
+  does);
 - with ``--peers``: AeroSandbox 4.2 (``VortexLatticeMethod.run()``, which rebuilds its mesh every
   run) and AVL 3 through optvl (a section's y changed with ``set_surface_param``, then
   ``execute_run``; and ``execute_run`` alone). Install them in the benchmark's own environment
@@ -96,7 +97,7 @@ def main():
          f"{t_grad * 1e3:.2f} ms", "forward mode, 5 directions"),
         ("vtol-aero: changed file -> numpy lattice -> compiled assembly -> solve",
          f"{t_file * 1e3:.1f} ms", "what a model does when it is built"),
-        ("vtol-aero: fixed geometry, cached LU, one solve", f"{t_fixed * 1e3:.3f} ms",
+        ("vtol-aero: fixed geometry, stored response, one solve", f"{t_fixed * 1e3:.3f} ms",
          "each model evaluation"),
     ]
     notes = [f"vtol-aero CL at alpha 5 deg: {cl0:.5f}"]
