@@ -205,23 +205,31 @@ class JaxCallback(ca.Callback):
         return True
 
     def eval_buffer(self, arg, res):
+        # a copy: JAX may alias a numpy array it is given, and CasADi reuses its buffers
+        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        np.frombuffer(res[0], dtype=np.float64)[:] = self._nonzeros(x)
+        return 0
+
+    def eval(self, arg):
+        """The same through DM arguments, for a CasADi that does not call ``eval_buffer``."""
+        nz = self._nonzeros(np.asarray(arg[0].full(), dtype=np.float64).ravel(order="F"))
+        out = [ca.DM(self.sparsity_out(0), nz)]
+        if self.level == 2:
+            out.append(ca.DM(self.sparsity_out(1)))
+        return out
+
+    def _nonzeros(self, x):
+        """The output's nonzeros (column-major) at the stacked points ``x``, counted and timed
+        per level (:meth:`usage`)."""
         t0 = time.perf_counter()
         try:
-            self._eval_buffer(arg, res)
-            return 0
+            return self._compute(x.reshape(self.k.N, self.k.n))
         finally:
             self.k.calls[self.level] += 1
             self.k.seconds[self.level] += time.perf_counter() - t0
 
-    def _eval_buffer(self, arg, res):
-        # a copy: JAX may alias a numpy array it is given, and CasADi reuses its buffers
-        x = np.frombuffer(arg[0], dtype=np.float64).copy()
-        np.frombuffer(res[0], dtype=np.float64)[:] = self._nonzeros(x)
-
-    def _nonzeros(self, x):
-        """The output's nonzeros (column-major) at the stacked points ``x``."""
+    def _compute(self, x):
         k = self.k
-        x = x.reshape(k.N, k.n)
         if self.level == 0:
             return k.value(x).ravel()
         if self.level == 1:
@@ -229,19 +237,6 @@ class JaxCallback(ca.Callback):
         k.computed[2] += 1
         H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         return H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
-
-    def eval(self, arg):
-        """The same through DM arguments, for a CasADi that does not call ``eval_buffer``."""
-        t0 = time.perf_counter()
-        try:
-            nz = self._nonzeros(np.asarray(arg[0].full(), dtype=np.float64).ravel(order="F"))
-            out = [ca.DM(self.sparsity_out(0), nz)]
-            if self.level == 2:
-                out.append(ca.DM(self.sparsity_out(1)))
-            return out
-        finally:
-            self.k.calls[self.level] += 1
-            self.k.seconds[self.level] += time.perf_counter() - t0
 
     def usage(self) -> dict:
         """Callback calls, evaluations (the calls that the last-point cache did not answer) and

@@ -66,7 +66,7 @@ def slipstream_velocity(points, hub, axis, radius, v_axial, v0, vt, spin):
     axis = jnp.reshape(axis, (-1, 3))
     n = hub.shape[0]
     if 2 < n <= 8:
-        one = [jnp.reshape(jnp.broadcast_to(jnp.asarray(a), (n,)), (n,))
+        one = [jnp.broadcast_to(jnp.ravel(jnp.asarray(a)), (n,))
                for a in (radius, v_axial, v0, vt, spin)]
         v = 0.0
         for k in range(n):
