@@ -103,6 +103,39 @@ def test_batched_callback_is_block_diagonal_and_matches_single():
                                    rtol=1e-12, atol=1e-14)
 
 
+def test_chunked_batches_match_jax_and_share_one_compiled_program():
+    # a batch evaluated in blocks of 4 points (the last one padded) gives JAX's own values,
+    # block-diagonal Jacobian and Hessian at every N; every callback of the same function runs
+    # one compiled program per level, whatever its N
+    def f(x):
+        return jnp.stack([jnp.sin(x[0]) * x[1], x[0] ** 2 + x[1] * x[2]])
+
+    rng = np.random.default_rng(5)
+    kernels = []
+    for n_pts in (3, 4, 10):
+        cb = jax_function(f, 3, batch=n_pts, chunk=4, name=f"chunked_{n_pts}")
+        kernels.append(cb.k)
+        x = rng.normal(size=3 * n_pts)
+        xm = ca.MX.sym("x", 3 * n_pts)
+        y = cb(xm)
+        jac = ca.Function("first", [xm], [ca.jacobian(y, xm)])
+        hes = ca.Function("second", [xm], [ca.hessian(y[2 * n_pts - 1], xm)[0]])
+        pts = x.reshape(n_pts, 3)
+        want_j = np.zeros((2 * n_pts, 3 * n_pts))
+        for i, p in enumerate(pts):
+            want_j[2 * i:2 * i + 2, 3 * i:3 * i + 3] = np.asarray(jax.jacfwd(f)(p))
+        want_h = np.zeros((3 * n_pts, 3 * n_pts))
+        last = slice(3 * n_pts - 3, 3 * n_pts)
+        want_h[last, last] = np.asarray(jax.hessian(lambda p: f(p)[1])(pts[-1]))
+        want_y = np.concatenate([np.asarray(f(p)) for p in pts])
+        assert np.allclose(np.asarray(cb(x)).ravel(), want_y, rtol=1e-13, atol=1e-15)
+        assert np.allclose(np.asarray(jac(x)), want_j, rtol=1e-13, atol=1e-15)
+        assert np.allclose(np.asarray(hes(x)), want_h, rtol=1e-13, atol=1e-15)
+    k = kernels[0]
+    assert all(kk.jac is k.jac and kk.hes is k.hes for kk in kernels)
+    assert k.jac._cache_size() == 1 and k.hes._cache_size() == 1 and k.f._cache_size() == 1
+
+
 @pytest.mark.parametrize("hessian", ["exact", "limited-memory"])
 def test_ipopt_solves_through_the_bridge_and_survives_garbage_collection(hessian):
     def build():  # nothing of the bridge is referenced from outside this function

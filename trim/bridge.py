@@ -73,11 +73,37 @@ class ParamBox:
         self.version += 1
 
 
+_JITTED: dict = {}  # id(f) -> (f, jitted value, Jacobian and Hessian kernels): see _jitted
+
+
+def _jitted(f, fp, m: int, n: int, value_kernel):
+    """The jitted kernels of ``f``, made once per function object: every callback that wraps the
+    same ``f`` (another node count, a chunked batch) runs the same compiled programs, for each
+    shape of points it is given."""
+    entry = _JITTED.get(id(f))
+    if entry is None or entry[0] is not f:
+        def with_value(x, p):
+            y = fp(x, p)
+            return y, y
+
+        # (N, m, n), (N, m): forward mode over the inputs, or reverse mode over the outputs
+        # where they are clearly fewer (PIML-A at 60 points, 4 outputs of 6 inputs: 55 against
+        # 72 ms; at one point, 7 of 8: 1.57 against 1.30 ms, so forward stays there)
+        jac = jax.jacrev if 3 * m <= 2 * n else jax.jacfwd
+        entry = (f, jax.jit(jax.vmap(fp, in_axes=(0, None))),
+                 jax.jit(jax.vmap(jac(with_value, has_aux=True), in_axes=(0, None))),
+                 jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None))))  # (N,m,n,n)
+        with _LOCK:  # f stays referenced here, so its id is never reused
+            _JITTED[id(f)] = entry
+    _, value, jac, hes = entry
+    return value_kernel or value, jac, hes
+
+
 class _Kernels:
     """The jitted JAX functions and the sparsity patterns shared by the three levels."""
 
     def __init__(self, f, n_in: int, batch: int, params: ParamBox | None = None,
-                 speculate: bool = False, value_kernel=None):
+                 speculate: bool = False, value_kernel=None, chunk: int | None = None):
         if not jax.config.jax_enable_x64:
             raise RuntimeError("trim.bridge: JAX is in float32 mode. Fix: import vtol_aero first, "
                                "or set jax.config.update('jax_enable_x64', True).")
@@ -94,19 +120,12 @@ class _Kernels:
                             "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
         self.m = int(probe.shape[0])
         n, m, N = self.n, self.m, self.N
+        # the kernels run on blocks of B points (the last one padded by repeating its final
+        # point), so every batch of a given chunk size runs one compiled program
+        self.B = N if not chunk else max(1, int(chunk))
         # level 0: jit(vmap(f)) over (points, params); a caller's own (the same function, already
         # jitted) shares its compiled programs
-        self.f = value_kernel or jax.jit(jax.vmap(fp, in_axes=(0, None)))
-
-        def with_value(x, p):
-            y = fp(x, p)
-            return y, y
-
-        # (N, m, n), (N, m): forward mode over the inputs, or reverse mode over the outputs where
-        # they are clearly fewer (PIML-A at 60 points, 4 outputs of 6 inputs: 55 against 72 ms;
-        # at one point, 7 of 8: 1.57 against 1.30 ms, so forward stays there)
-        jac = jax.jacrev if 3 * m <= 2 * n else jax.jacfwd
-        self.jac = jax.jit(jax.vmap(jac(with_value, has_aux=True), in_axes=(0, None)))
+        self.f, self.jac, self.hes = _jitted(f, fp, m, n, value_kernel)
         # IPOPT asks for the objective and the constraints (and their derivatives) separately at
         # the same point; one evaluation serves both (the last point's value and Jacobian)
         self._last_f = (None, None)
@@ -118,11 +137,10 @@ class _Kernels:
         # compile value and Jacobian now (once), not inside the first solve (a speculating bridge
         # never evaluates the value alone); the Hessian compiles on first use, as
         # limited-memory IPOPT never asks for it
-        zeros = np.zeros((N, n))
+        zeros = np.zeros((self.B, n))
         if not self.speculate:
             jax.block_until_ready(self.f(zeros, self.box.value))
         jax.block_until_ready(self.jac(zeros, self.box.value))
-        self.hes = jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None)))  # (N,m,n,n)
         # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
         i, k, j = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), indexing="ij")
         rows1, cols1 = (i * m + k).ravel(), (i * n + j).ravel()
@@ -140,6 +158,17 @@ class _Kernels:
                                        cols2[order2].tolist())
         self.order2 = order2
 
+    def run(self, kernel, x):
+        """``kernel`` at the N points ``x`` (N, n), in blocks of B points (fewer than B: one
+        padded block); numpy results."""
+        p = self.box.value
+        if self.B == self.N:
+            return jax.tree.map(np.asarray, kernel(x, p))
+        pad = -self.N % self.B
+        xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+        parts = [kernel(xp[s:s + self.B], p) for s in range(0, len(xp), self.B)]
+        return jax.tree.map(lambda *a: np.concatenate(a)[:self.N], *parts)
+
     def _key(self, x):  # the point, and which arrays it was evaluated with
         return (x.tobytes(), self.box.version)
 
@@ -150,16 +179,16 @@ class _Kernels:
                 self.jacobian(x)
             else:
                 self.computed[0] += 1
-                self._last_f = (key, np.asarray(self.f(x, self.box.value)))
+                self._last_f = (key, self.run(self.f, x))
         return self._last_f[1]
 
     def jacobian(self, x):
         key = self._key(x)
         if self._last_j[0] != key:
             self.computed[1] += 1
-            J, y = self.jac(x, self.box.value)
-            self._last_j = (key, np.asarray(J))
-            self._last_f = (key, np.asarray(y))
+            J, y = self.run(self.jac, x)
+            self._last_j = (key, J)
+            self._last_f = (key, y)
         return self._last_j[1]
 
 
@@ -235,7 +264,7 @@ class JaxCallback(ca.Callback):
         if self.level == 1:
             return k.jacobian(x).ravel()[k.order1]
         k.computed[2] += 1
-        H = np.asarray(k.hes(x, k.box.value))  # (N, m, n, n): d J[i, k, j] / d x[i, l]
+        H = k.run(k.hes, x)  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         return H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
 
     def usage(self) -> dict:
@@ -277,7 +306,8 @@ def casadi_name(name: str) -> str:
 
 def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
                  opts: dict | None = None, params: ParamBox | None = None,
-                 speculate: bool = False, value_kernel=None) -> JaxCallback:
+                 speculate: bool = False, value_kernel=None,
+                 chunk: int | None = None) -> JaxCallback:
     """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function; with
     ``params``, ``f(x, params.value)``, the arrays read at each call (see the module docstring).
 
@@ -289,9 +319,11 @@ def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
 
     With ``batch=N`` the function takes the N points stacked (N * n_in,) and returns their outputs
     stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.
-    The returned object is a ``casadi.Function``; it and its derivative callbacks stay alive for
-    the process (see the module docstring).
+    ``chunk=B`` evaluates them in blocks of B points instead (the last padded): one compiled
+    program then serves every N, and every callback of the same ``f`` object shares it (the
+    kernels are jitted once per function object). The returned object is a ``casadi.Function``;
+    it and its derivative callbacks stay alive for the process (see the module docstring).
     """
     kernels = _Kernels(f, n_in, 1 if batch is None else batch, params, speculate,
-                       value_kernel)
+                       value_kernel, chunk)
     return _keep(JaxCallback(casadi_name(name), kernels, 0, opts))
