@@ -204,6 +204,27 @@ def test_bad_model_files_are_refused(tmp_path, default_model, data):
         load_model(tmp_path / "nothing")
 
 
+def test_a_surrogate_as_a_function_of_its_learned_arrays(default_model, data):
+    # f(x, p) is the surrogate itself; the physics is not among p; two PIML-A of different
+    # weights (another seed) lower to one program, so one compile serves both
+    x, y = data
+    cfg = SurrogateConfig(kind="piml-a", outputs=("CL", "Cm", "power"), **SMALL)
+    a = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(1))
+    b = build(cfg, x, y, model=default_model, key=jax.random.PRNGKey(2))
+    b = eqx.tree_at(lambda m: m.correction, b, jax.tree.map(  # a nonzero correction too
+        lambda w: w + 0.01 if eqx.is_array(w) else w, b.correction))
+    fa, pa = a.learned_split()
+    fb, pb = b.learned_split()
+    assert jax.tree.leaves(pa.model) == []
+    for sur, f, p in ((a, fa, pa), (b, fb, pb)):
+        for row in x[:3]:
+            assert np.allclose(np.asarray(f(jnp.asarray(row), p)), np.asarray(sur(row)),
+                               rtol=1e-14, atol=1e-14)
+    assert not np.allclose(np.asarray(fa(x[0], pa)), np.asarray(fb(x[0], pb)))
+    lower = [jax.jit(f).lower(jnp.asarray(x[0]), p).as_text() for f, p in ((fa, pa), (fb, pb))]
+    assert lower[0] == lower[1]
+
+
 def test_training_is_reproducible_from_its_seed(default_model, data):
     # issue 5: a run is reproducible from its seed; another seed gives another network
     x, y = data

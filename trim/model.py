@@ -70,6 +70,10 @@ class TrimModel:
         if hasattr(fun, "split"):
             self.pfun, p = fun.split()
             self.params = ParamBox(p)
+        elif hasattr(fun, "learned_split"):  # a surrogate: its weights are arguments too, so
+            # every training seed of one architecture runs the same compiled programs
+            self.pfun, p = fun.learned_split()
+            self.params = ParamBox(p)
         else:
             self.pfun, self.params = (lambda x, _p: fun(x)), ParamBox(())
         # points (k, 8) -> outputs (k, m); the bridge reuses it (one compile serves both)

@@ -161,6 +161,23 @@ class Surrogate(eqx.Module):
         """Outputs at rows x (m, 8), in one compiled call."""
         return batched(self, jnp.asarray(x, dtype=float))
 
+    def learned_split(self):
+        """``(f, p)`` with ``f(x, p) == self(x)``: this surrogate as a function of its learned
+        arrays ``p`` (weights, calibration, normalisers); the physics stays a constant of ``f``.
+        A program compiled from ``f`` takes ``p`` as an argument, so it is the same program for
+        every surrogate of the same structure (another training seed): JAX's persistent
+        compilation cache then serves them all from one compile."""
+        spec = jax.tree.map(eqx.is_array, self)
+        if isinstance(getattr(self, "model", None), LowFidelityModel):
+            spec = eqx.tree_at(lambda m: m.model, spec,
+                               replace=jax.tree.map(lambda _: False, self.model))
+        arrays, static = eqx.partition(self, spec)
+
+        def f(x, p):
+            return eqx.combine(p, static)(x)
+
+        return f, arrays
+
 
 @eqx.filter_jit
 def batched(model, x):
