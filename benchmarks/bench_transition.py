@@ -3,6 +3,7 @@
     python benchmarks/bench_transition.py [--seeds 10] [--nodes 20,40,60] [--final-speed 35]
                                           [--models DIR ...] [--cache DIR] [--guess ramp]
                                           [--inplane] [--pitch-penalty 100|none]
+                                          [--ipopt KEY=VALUE ...] [--no-cache]
 
 Trains default-config PIML-A (``vtol-aero train --model piml-a --data trim``, seeds 0 .. N-1) on
 the bundled trim data, or takes saved model folders (``--models``), then solves the
@@ -20,6 +21,10 @@ Targets (issue 13, 2-core CPU): optimal for 10 of 10 seeds and for the low-fidel
 own compilation is not, it is done once before). Where the time goes: ``model s`` is spent in
 the model's callbacks (value and Jacobian evaluations, ``J evals`` of them), ``ipopt s`` in IPOPT
 and CasADi's own evaluation of the NLP, ``guess s`` in the initial guess's trims.
+
+Compiled programs are kept in the CLI's persistent compilation cache (``--no-cache``: none), as
+``vtol-aero transition`` keeps them; ``JAX_COMPILATION_CACHE_DIR`` set to a new folder measures a
+first run. ``--ipopt KEY=VALUE`` (repeatable) passes an IPOPT option over transition's defaults.
 """
 
 from __future__ import annotations
@@ -52,7 +57,26 @@ def main():
     ap.add_argument("--pitch-penalty", default=str(PITCH_PENALTIES[0]),
                     help="the pitch balance's elastic weight, or 'none' for a hard equality "
                          "(the form before 2026-12-15)")
+    ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
+                    help="an IPOPT option over transition's defaults (repeatable), e.g. "
+                         "limited_memory_max_history=100")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="no persistent compilation cache (the CLI keeps one: see "
+                         "vtol_aero.cli.compile_cache); every model then compiles its own")
     args = ap.parse_args()
+    if not args.no_cache:
+        from vtol_aero.cli import compile_cache
+
+        cache = compile_cache()
+    else:
+        cache = None
+    ipopt = {}
+    for item in args.ipopt:
+        key, _, text = item.partition("=")
+        try:
+            ipopt[key] = int(text) if text.lstrip("-").isdigit() else float(text)
+        except ValueError:
+            ipopt[key] = text
     pitch = None if args.pitch_penalty.lower() == "none" else float(args.pitch_penalty)
     nodes = [int(n) for n in args.nodes.split(",")]
     folders = args.models
@@ -84,7 +108,7 @@ def main():
         for n in nodes:
             t0 = time.perf_counter()
             r = transition(model, v_final=args.final_speed, nodes=n, corridor=corr,
-                           progress=False, pitch_penalty=pitch)
+                           progress=False, pitch_penalty=pitch, ipopt_options=ipopt or None)
             wall = time.perf_counter() - t0
             rows.append((name, n, r.status, wall))
             tm = r.extra.get("timing", {})
@@ -106,7 +130,8 @@ def main():
               f"{np.median([r[3] for r in rows if r[1] == n]):14.1f}")
     print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores; guess "
           f"{args.guess}, final speed {args.final_speed:g} m/s, pitch penalty "
-          f"{args.pitch_penalty}")
+          f"{args.pitch_penalty}" + (f", IPOPT {ipopt}" if ipopt else "")
+          + f"; compilation cache {cache or 'off'}")
 
 
 if __name__ == "__main__":

@@ -107,25 +107,37 @@ _SPREAD = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], 
                    dtype=float)
 
 
+NODE_CHUNK = 20  # the node function's compiled block of nodes (see _node_function)
+
+
 def _node_function(model: TrimModel, n: int):
     """The model at n nodes as one CasADi function of the nodes' 6 inputs, giving only what the
     dynamics need (CL, CD, Cm, power). Six input directions instead of eight make its Jacobian,
-    the solve's main cost, a quarter cheaper. Built once per model and node count."""
+    the solve's main cost, a quarter cheaper.
+
+    One JAX function per model, evaluated in blocks of :data:`NODE_CHUNK` nodes: every node
+    count (a mesh refinement's 20 and 60 nodes, refine's rounds) runs the same compiled program,
+    so the model compiles once, not once per node count. It speculates (the Jacobian with every
+    new value): IPOPT asks for the derivatives at nearly every point it evaluates here, so the
+    value alone is never compiled."""
     import jax.numpy as jnp
 
     from .bridge import jax_function
 
     key = ("transition nodes", n)
     if key not in model.cache:
-        idx = jnp.array([model.outputs.index(k) for k in _NODE_OUTPUTS])
-        spread = jnp.asarray(_SPREAD)
-        pfun = model.pfun
+        if "transition node" not in model.cache:
+            idx = jnp.array([model.outputs.index(k) for k in _NODE_OUTPUTS])
+            spread = jnp.asarray(_SPREAD)
+            pfun = model.pfun
 
-        def node(z, p):
-            return pfun(spread @ z, p)[idx]
+            def node(z, p):
+                return pfun(spread @ z, p)[idx]
 
-        model.cache[key] = jax_function(node, 6, batch=n, name=f"{model.name}_transition",
-                                        params=model.params)
+            model.cache["transition node"] = node
+        model.cache[key] = jax_function(model.cache["transition node"], 6, batch=n,
+                                        name=f"{model.name}_transition", params=model.params,
+                                        speculate=True, chunk=NODE_CHUNK)
     return model.cache[key]
 
 
