@@ -215,7 +215,9 @@ def test_a_surrogate_as_a_function_of_its_learned_arrays(default_model, data):
         lambda w: w + 0.01 if eqx.is_array(w) else w, b.correction))
     fa, pa = a.learned_split()
     fb, pb = b.learned_split()
-    assert jax.tree.leaves(pa.model) == []
+    learned = jax.tree.leaves(eqx.filter((a.x_norm, a.y_norm, a.t_norm, a.transfer,
+                                          a.correction, a.calibration), eqx.is_array))
+    assert [np.shape(v) for v in pa] == [np.shape(v) for v in learned]
     for sur, f, p in ((a, fa, pa), (b, fb, pb)):
         for row in x[:3]:
             assert np.allclose(np.asarray(f(jnp.asarray(row), p)), np.asarray(sur(row)),

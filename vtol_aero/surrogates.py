@@ -163,7 +163,8 @@ class Surrogate(eqx.Module):
 
     def learned_split(self):
         """``(f, p)`` with ``f(x, p) == self(x)``: this surrogate as a function of its learned
-        arrays ``p`` (weights, calibration, normalisers); the physics stays a constant of ``f``.
+        arrays ``p`` (a tuple: weights, calibration, normalisers); the physics stays a constant of
+        ``f``.
         A program compiled from ``f`` takes ``p`` as an argument, so it is the same program for
         every surrogate of the same structure (another training seed): JAX's persistent
         compilation cache then serves them all from one compile."""
@@ -172,11 +173,14 @@ class Surrogate(eqx.Module):
             spec = eqx.tree_at(lambda m: m.model, spec,
                                replace=jax.tree.map(lambda _: False, self.model))
         arrays, static = eqx.partition(self, spec)
+        # a flat tuple of arrays: a compiled call flattens it in C++, where the partitioned
+        # module itself (the physics' fields all None) took about 60 us of Python per call
+        leaves, treedef = jax.tree.flatten(arrays)
 
         def f(x, p):
-            return eqx.combine(p, static)(x)
+            return eqx.combine(jax.tree.unflatten(treedef, p), static)(x)
 
-        return f, arrays
+        return f, tuple(leaves)
 
 
 @eqx.filter_jit
