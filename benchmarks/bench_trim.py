@@ -1,7 +1,7 @@
 """Cost of the optimisation problems with a trained PIML-A surrogate; prints a table.
 
     python benchmarks/bench_trim.py [--steps 400] [--speeds 0:45:1] [--tilts 0:110:2] [--nodes 60]
-                                    [--workers 2] [--baseline]
+                                    [--workers 2] [--baseline] [--model DIR] [--no-cache]
 
 PIML-A is trained on the bundled trim dataset's train rows (hover-rotor RPM sampled 0-6000, so it
 can trim from hover to cruise). Then, with the surrogate:
@@ -14,6 +14,11 @@ can trim from hover to cruise). Then, with the surrogate:
 The low-fidelity model's trim point is timed in the same run as a baseline.
 
 Targets (issue 4, 2-core CPU): corridor 46 x 56 under 2 minutes, 60-node transition under 60 s.
+(Issue 13: trim 40 ms, corridor 20 s, 60-node transition 5 s.)
+
+Compiled programs are kept in the CLI's persistent compilation cache (``--no-cache``: none), so
+the corridor's workers load the trim problem this process compiled; ``JAX_COMPILATION_CACHE_DIR``
+set to a new folder measures a first run.
 """
 
 from __future__ import annotations
@@ -50,7 +55,14 @@ def main():  # the corridor's workers are spawned: keep the __main__ guard below
     ap.add_argument("--baseline", action="store_true")
     ap.add_argument("--trim-only", action="store_true", help="stop after the trim points")
     ap.add_argument("--model", help="a saved PIML-A folder instead of training one")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="no persistent compilation cache (the CLI keeps one, and so does this "
+                         "benchmark by default: see vtol_aero.cli.compile_cache)")
     args = ap.parse_args()
+    if not args.no_cache:
+        from vtol_aero.cli import compile_cache
+
+        compile_cache()
     rows = []
     ds = bundled("trim")
     tr = ds.part("train")

@@ -148,14 +148,24 @@ def test_compiled_programs_are_kept_between_runs_unless_turned_off(tmp_path, mon
     import jax
 
     saved_size = jax.config.jax_compilation_cache_max_size
+    saved_min = jax.config.jax_persistent_cache_min_compile_time_secs
+    # the threshold a worker reads from the environment: the CLI's 0.1 s unless one is given
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # restored after
+    monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
     try:
         assert compile_cache() == str(stale)
         assert (stale / "jit_old-0123-atime").is_file()
         assert os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] == str(2 * 1024**3)
+        assert os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0.1"
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.1
+        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+        compile_cache()
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.3
     finally:  # this process goes back to the test session's own cache
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", saved_dir)
         jax.config.update("jax_compilation_cache_dir", saved_dir)
         jax.config.update("jax_compilation_cache_max_size", saved_size)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", saved_min)
     first = evaluate()
     entries = sorted((tmp_path / "on" / "vtol-aero" / "jax").glob("*-cache"))
     assert len(entries) > 1

@@ -1216,10 +1216,20 @@ def compile_cache() -> str | None:
         os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = size
         _repair_cache(Path(folder))
     jax.config.update("jax_compilation_cache_dir", folder)
+    # keep programs that compile in 0.1 s or more (JAX's default keeps those of 1 s or more):
+    # a model's lattice assembly compiles in under a second at every start of a command or a
+    # worker; kept, a worker starts about 0.9 s sooner. Workers read it from the environment
+    min_s = os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+                                  str(CACHE_MIN_COMPILE_S))
+    try:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_s))
+    except ValueError:  # not a number: JAX's own default stays
+        pass
     return folder
 
 
 CACHE_MAX_BYTES = 2 * 1024**3
+CACHE_MIN_COMPILE_S = 0.1
 
 
 def _repair_cache(folder: Path) -> None:
