@@ -162,8 +162,9 @@ class _Kernels:
         """``kernel`` at the N points ``x`` (N, n), in blocks of B points (fewer than B: one
         padded block); numpy results."""
         p = self.box.value
-        if self.B == self.N:
-            return jax.tree.map(np.asarray, kernel(x, p))
+        if self.B == self.N:  # one call (no tree_map: about 9 us a call, in the solvers' loop)
+            out = kernel(x, p)
+            return tuple(map(np.asarray, out)) if isinstance(out, tuple) else np.asarray(out)
         pad = -self.N % self.B
         xp = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
         parts = [kernel(xp[s:s + self.B], p) for s in range(0, len(xp), self.B)]
