@@ -10,6 +10,9 @@ import vtol_aero
 from vtol_aero.lattice import build_lattice_geometry
 from vtol_aero.vlm import (
     build_vortex_lattice,
+    horseshoe_component,
+    horseshoe_normal_influence,
+    horseshoe_velocity,
     segment_velocity,
     solve_circulation,
     solve_lattice,
@@ -83,6 +86,28 @@ def test_biot_savart_infinite_line_limit():
     g = jax.jacfwd(lambda p: segment_velocity(p, jnp.zeros(3), jnp.array([1.0, 0, 0]), 1e-3))(
         jnp.array([0.5, 0.0, 0.0]))
     assert np.all(np.isfinite(g))
+
+
+def test_influence_matrices_match_the_horseshoe_velocity_point_by_point():
+    # the assembled matrices (one expression per matrix) against the vector form of each
+    # horseshoe's velocity at each point, a separate code path; a point on a bound leg included
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 3))
+    b = a + rng.normal(size=(5, 3)) * 0.3
+    pts = np.vstack([rng.normal(size=(6, 3)), 0.5 * (a[:1] + b[:1])])
+    nrm = rng.normal(size=(len(pts), 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    far, core = 50.0, 0.01
+    want = np.array([[np.asarray(horseshoe_velocity(jnp.asarray(p), jnp.asarray(ai),
+                                                    jnp.asarray(bi), far, core))
+                      for ai, bi in zip(a, b, strict=True)] for p in pts])  # (M, N, 3)
+    args = (jnp.asarray(pts), jnp.asarray(a), jnp.asarray(b), far, core**4)
+    for axis in range(3):
+        got = np.asarray(horseshoe_component(*args, axis))
+        np.testing.assert_allclose(got, want[..., axis], rtol=1e-12, atol=1e-13)
+    got_n = np.asarray(horseshoe_normal_influence(args[0], jnp.asarray(nrm), *args[1:]))
+    np.testing.assert_allclose(got_n, np.einsum("mnk,mk->mn", want, nrm), rtol=1e-12,
+                               atol=1e-13)
 
 
 def test_symmetric_section_gives_no_lift_at_zero_alpha():

@@ -29,6 +29,8 @@ __all__ = [
     "segment_velocity",
     "horseshoe_velocity",
     "horseshoe_influence",
+    "horseshoe_normal_influence",
+    "horseshoe_component",
     "rotated_normals",
     "solve_circulation",
     "solve_lattice",
@@ -61,7 +63,14 @@ def horseshoe_velocity(p, a, b, far, core):
 
 def _segment_components(p, x1, x2, core4):
     """:func:`segment_velocity` on components: ``p``, ``x1``, ``x2`` are triples of arrays that
-    broadcast against each other, ``core4`` the core radius to the fourth power. Every operation
+    broadcast against each other, ``core4`` the core radius to the fourth power."""
+    cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
+    return cx * k, cy * k, cz * k
+
+
+def _segment_parts(p, x1, x2, core4):
+    """:func:`_segment_components` as the cross product (cx, cy, cz) of the two arms and the
+    factor k that scales it to the velocity. Every operation
     is elementwise on arrays of the broadcast shape, so XLA fuses the whole influence matrix into
     one loop (7x faster than the (M, N, 3) form at 400 panels)."""
     r1x, r1y, r1z = p[0] - x1[0], p[1] - x1[1], p[2] - x1[2]
@@ -76,7 +85,7 @@ def _segment_components(p, x1, x2, core4):
     n2 = jnp.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + 1e-30)
     proj = r0x * (r1x / n1 - r2x / n2) + r0y * (r1y / n1 - r2y / n2) + r0z * (r1z / n1 - r2z / n2)
     k = proj / (4.0 * jnp.pi * jnp.sqrt(cr2 * cr2 + core4 * r02 * r02))
-    return cx * k, cy * k, cz * k
+    return cx, cy, cz, k
 
 
 def horseshoe_influence(points, a, b, far, core4):
@@ -91,6 +100,37 @@ def horseshoe_influence(points, a, b, far, core4):
     legs = (_segment_components(p, a_far, a_, core4), _segment_components(p, a_, b_, core4),
             _segment_components(p, b_, b_far, core4))
     return tuple(legs[0][k] + legs[1][k] + legs[2][k] for k in range(3))
+
+
+def _horseshoe_sum(points, a, b, far, core4, project):
+    """``project((cx, cy, cz)) * k`` summed over each horseshoe's three legs: (M, N)."""
+    p = tuple(points[:, k][:, None] for k in range(3))
+    a_ = tuple(a[:, k][None, :] for k in range(3))
+    b_ = tuple(b[:, k][None, :] for k in range(3))
+    a_far = (a_[0] + far, a_[1], a_[2])
+    b_far = (b_[0] + far, b_[1], b_[2])
+    total = 0.0
+    for x1, x2 in ((a_far, a_), (a_, b_), (b_, b_far)):
+        cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
+        total = total + project((cx, cy, cz)) * k
+    return total
+
+
+def horseshoe_normal_influence(points, normals, a, b, far, core4):
+    """The component (M, N) along ``normals`` (M, 3) at ``points`` (M, 3) of the velocity of the
+    N unit horseshoes (:func:`horseshoe_influence` dotted with the normals), written as one
+    expression: XLA computes it in one loop over the matrix. Summed from the legs' separate
+    components instead, it kept an (M, N) array per leg and component, about 23 MB a call at 400
+    panels, whose fresh pages cost more than the arithmetic (benchmarks/bench_geometry.py)."""
+    n = tuple(normals[:, k][:, None] for k in range(3))
+    return _horseshoe_sum(points, a, b, far, core4,
+                          lambda c: c[0] * n[0] + c[1] * n[1] + c[2] * n[2])
+
+
+def horseshoe_component(points, a, b, far, core4, axis: int):
+    """One velocity component (M, N) (``axis`` 0, 1, 2: x, y, z) of :func:`horseshoe_influence`,
+    written as one expression (see :func:`horseshoe_normal_influence`)."""
+    return _horseshoe_sum(points, a, b, far, core4, lambda c: c[axis])
 
 
 class VortexLattice(eqx.Module):
@@ -184,10 +224,10 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         core4 = jnp.asarray(core) ** 4
 
     n0 = j(arrays["normal0"])
-    vx, vy, vz = horseshoe_influence(cp, a, b, far, core4)
-    aic = vx * n0[:, 0:1] + vy * n0[:, 1:2] + vz * n0[:, 2:3]
+    aic = horseshoe_normal_influence(cp, n0, a, b, far, core4)
     lu, piv = jax.scipy.linalg.lu_factor(aic)
-    w_mid = jnp.concatenate(horseshoe_influence(mid, a, b, far, core4))  # (3N, N), x y z blocks
+    # (3N, N), x y z blocks
+    w_mid = jnp.concatenate([horseshoe_component(mid, a, b, far, core4, c) for c in range(3)])
     response = None
     if inverse:
         inv = jax.scipy.linalg.lu_solve((lu, piv), jnp.eye(aic.shape[0]))
