@@ -20,7 +20,13 @@ Table of contents of the public API:
   :mod:`~vtol_aero.vlm` (vortex lattice), :mod:`~vtol_aero.slipstream` (blown wing)
 """
 
-import jax as _jax
+from .memory import keep_freed_memory as _keep_freed_memory
+
+# before JAX allocates anything: XLA's per-call buffers reuse freed memory instead of fresh,
+# page-faulting pages (vtol_aero.memory; VTOL_AERO_MALLOC=off leaves malloc as it is)
+_keep_freed_memory()
+
+import jax as _jax  # noqa: E402
 
 # float64 end to end. NOTE: this turns 64-bit floats on for the whole process that imports
 # vtol_aero (JAX has one global switch); every public entry point refuses to run if it was turned
