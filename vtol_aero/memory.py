@@ -4,9 +4,11 @@ XLA on the CPU allocates each compiled call's temporary buffers afresh and frees
 call returns. glibc's malloc serves a block above its mmap threshold (128 kB at start, raised
 dynamically to at most 32 MB) with a fresh ``mmap`` and gives it back with ``munmap``, so every
 call touches new pages, and each page costs a minor page fault that zeroes it. A PIML-A training
-step on the 224 fitted trim rows took about 10 300 faults (40 MB of new pages) a call and 36-42 ms;
-with the thresholds below, about 1 000 faults and 18.6-22.5 ms (2026-12-18, 2 cores,
-``mallopt`` set at the start of the process).
+step on the 224 fitted trim rows took about 10 300 faults (40 MB of new pages) a call and
+35.5-35.7 ms; with the thresholds below, about 1 000 faults and 18.2-24.1 ms (2026-12-18, 2
+cores, alternating runs). How much of a call's memory is reused still varies from run to run
+where a block comes from a worker thread's arena (at most 64 MB each): the low-fidelity model's
+1000-point value kept from about 12 300 faults a call to anywhere between 0 and 5 000.
 
 :func:`keep_freed_memory` raises the mmap threshold to 128 MB, so blocks below it come from the
 heap, and the trim threshold to 512 MB, so the heap keeps up to that much freed memory for reuse

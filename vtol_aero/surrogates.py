@@ -173,8 +173,10 @@ class Surrogate(eqx.Module):
             spec = eqx.tree_at(lambda m: m.model, spec,
                                replace=jax.tree.map(lambda _: False, self.model))
         arrays, static = eqx.partition(self, spec)
-        # a flat tuple of arrays: a compiled call flattens it in C++, where the partitioned
-        # module itself (the physics' fields all None) took about 60 us of Python per call
+        # a flat tuple of arrays, which a compiled call flattens in C++; the partitioned module
+        # itself would be flattened in Python at every call, through every (None) field of the
+        # physics. Measured in one process: PIML-A's point + Jacobian within 2 % of the program
+        # with the weights as constants
         leaves, treedef = jax.tree.flatten(arrays)
 
         def f(x, p):
