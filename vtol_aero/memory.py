@@ -8,7 +8,7 @@ step on the 224 fitted trim rows took about 10 300 faults (40 MB of new pages) a
 35.5-35.7 ms; with the thresholds below, about 1 000 faults and 18.2-24.1 ms (2026-12-18, 2
 cores, alternating runs). How much of a call's memory is reused still varies from run to run
 where a block comes from a worker thread's arena (at most 64 MB each): the low-fidelity model's
-1000-point value kept from about 12 300 faults a call to anywhere between 0 and 5 000.
+1000-point value fell from about 12 300 faults a call to between 0 and 5 000 in repeated runs.
 
 :func:`keep_freed_memory` raises the mmap threshold to 128 MB, so blocks below it come from the
 heap, and the trim threshold to 512 MB, so the heap keeps up to that much freed memory for reuse
