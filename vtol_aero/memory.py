@@ -9,6 +9,11 @@ step on the 224 fitted trim rows took about 10 300 faults (40 MB of new pages) a
 cores, alternating runs). How much of a call's memory is reused still varies from run to run
 where a block comes from a worker thread's arena (at most 64 MB each): the low-fidelity model's
 1000-point value fell from about 12 300 faults a call to between 0 and 5 000 in repeated runs.
+A block larger than a thread arena's heap is mapped afresh whatever the threshold: the geometry
+gradient of ``benchmarks/bench_geometry.py`` keeps its 30 700 faults a call (about 120 MB).
+One arena for every thread (``M_ARENA_MAX`` 1) cut those to 3 100 and the gradient from 250 to
+184 ms, but made the transition's 20-node Jacobian 7.6-7.9 ms against 4.8-5.1 (threads then
+wait for one another's malloc), so it is not set.
 
 :func:`keep_freed_memory` raises the mmap threshold to 128 MB, so blocks below it come from the
 heap, and the trim threshold to 512 MB, so the heap keeps up to that much freed memory for reuse
