@@ -80,8 +80,8 @@ def _jitted(f, fp, m: int, n: int, value_kernel):
     """The jitted kernels of ``f``, made once per function object: every callback that wraps the
     same ``f`` (another node count, a chunked batch) runs the same compiled programs, for each
     shape of points it is given."""
-    entry = _JITTED.get(id(f))
-    if entry is None or entry[0] is not f:
+    entry = _JITTED.get(id(f))  # f is kept in its entry, so its id is never another's
+    if entry is None:
         def with_value(x, p):
             y = fp(x, p)
             return y, y
@@ -93,7 +93,7 @@ def _jitted(f, fp, m: int, n: int, value_kernel):
         entry = (f, jax.jit(jax.vmap(fp, in_axes=(0, None))),
                  jax.jit(jax.vmap(jac(with_value, has_aux=True), in_axes=(0, None))),
                  jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None))))  # (N,m,n,n)
-        with _LOCK:  # f stays referenced here, so its id is never reused
+        with _LOCK:
             _JITTED[id(f)] = entry
     _, value, jac, hes = entry
     return value_kernel or value, jac, hes

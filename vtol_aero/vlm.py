@@ -92,25 +92,28 @@ def horseshoe_influence(points, a, b, far, core4):
     """Velocity components (vx, vy, vz), each (M, N), at ``points`` (M, 3) of the N unit
     horseshoes ``a`` -> ``b`` (N, 3) (as :func:`horseshoe_velocity`); ``core4`` is a scalar or an
     (M, N) array of core radii to the fourth power."""
+    p, legs = _horseshoe_legs(points, a, b, far)
+    parts = [_segment_components(p, x1, x2, core4) for x1, x2 in legs]
+    return tuple(parts[0][k] + parts[1][k] + parts[2][k] for k in range(3))
+
+
+def _horseshoe_legs(points, a, b, far):
+    """``points`` as x, y, z columns (M, 1), and each horseshoe's three legs (from far
+    downstream to ``a``, ``a`` to ``b``, ``b`` to far downstream) as pairs of x, y, z rows
+    (1, N)."""
     p = tuple(points[:, k][:, None] for k in range(3))
     a_ = tuple(a[:, k][None, :] for k in range(3))
     b_ = tuple(b[:, k][None, :] for k in range(3))
     a_far = (a_[0] + far, a_[1], a_[2])
     b_far = (b_[0] + far, b_[1], b_[2])
-    legs = (_segment_components(p, a_far, a_, core4), _segment_components(p, a_, b_, core4),
-            _segment_components(p, b_, b_far, core4))
-    return tuple(legs[0][k] + legs[1][k] + legs[2][k] for k in range(3))
+    return p, ((a_far, a_), (a_, b_), (b_, b_far))
 
 
 def _horseshoe_sum(points, a, b, far, core4, project):
     """``project((cx, cy, cz)) * k`` summed over each horseshoe's three legs: (M, N)."""
-    p = tuple(points[:, k][:, None] for k in range(3))
-    a_ = tuple(a[:, k][None, :] for k in range(3))
-    b_ = tuple(b[:, k][None, :] for k in range(3))
-    a_far = (a_[0] + far, a_[1], a_[2])
-    b_far = (b_[0] + far, b_[1], b_[2])
+    p, legs = _horseshoe_legs(points, a, b, far)
     total = 0.0
-    for x1, x2 in ((a_far, a_), (a_, b_), (b_, b_far)):
+    for x1, x2 in legs:
         cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
         total = total + project((cx, cy, cz)) * k
     return total
