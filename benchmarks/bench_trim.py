@@ -5,7 +5,8 @@
 
 PIML-A is trained on the bundled trim dataset's train rows (hover-rotor RPM sampled 0-6000, so it
 can trim from hover to cruise). Then, with the surrogate:
-- one trim point (after the first, which compiles),
+- one trim point at 21 m/s (after a first at 20, which compiles): the median of 7 solves, its
+  starts one after another and side by side (``solve_trim``'s default on several cores),
 - the transition corridor on the grid (default 46 x 56: 1 m/s, 2 deg), elastic cells, rows shared
   by ``--workers`` processes (their start-up and compilation included in the time); with
   ``--baseline`` also the same grid in this one process with the plain NLP (the first version),
@@ -80,10 +81,16 @@ def main():  # the corridor's workers are spawned: keep the __main__ guard below
     lowfi = TrimModel.lowfi()
     for name, m in (("lowfi", lowfi), ("piml-a", model)):
         solve_trim(m, 20.0)  # compiles
-        t0 = time.perf_counter()
-        r = solve_trim(m, 21.0)
-        rows.append((f"one trim point ({name})", f"{(time.perf_counter() - t0) * 1e3:.0f} ms",
-                     f"{r.status}, {r.iterations} iterations over the starts"))
+        for threads, how in ((1, "starts one after another"), (None, "starts side by side")):
+            times = []
+            for _ in range(7):  # one solve varies by up to 1.5x from call to call: the median
+                t0 = time.perf_counter()
+                r = solve_trim(m, 21.0, threads=threads)
+                times.append(time.perf_counter() - t0)
+            rows.append((f"one trim point ({name}), {how}",
+                         f"{np.median(times) * 1e3:.0f} ms",
+                         f"{r.status}, {r.iterations} iterations over the starts; median of 7 "
+                         f"(min {min(times) * 1e3:.0f} ms)"))
     if args.trim_only:
         print_table(rows, 9, 60)
         return

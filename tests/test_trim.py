@@ -79,6 +79,46 @@ def test_speculating_bridge_serves_the_jacobian_from_its_value_call():
     assert plain.usage()["evaluations"] == {"value": 1, "jacobian": 1, "hessian": 0}
 
 
+def test_a_speculating_bridge_shared_by_threads_gives_each_thread_its_own_point():
+    # solvers that share one bridged function may run side by side (solve_trim's starts): each
+    # thread asks for values and Jacobians at its own points and must get JAX's at those points,
+    # not the last point another thread asked about
+    import threading
+
+    params = _mlp_params(4)
+    jf = _mlp_jax(params)
+    spec = jax_function(jf, 3, speculate=True)
+    x = ca.MX.sym("x", 3)
+    value = ca.Function("tv", [x], [spec(x)])
+    jac = ca.Function("tj", [x], [ca.jacobian(spec(x), x)])
+    rng = np.random.default_rng(7)
+    points = [rng.normal(size=(200, 3)) for _ in range(3)]
+    bad = []
+    barrier = threading.Barrier(len(points))
+
+    def run(ps):
+        barrier.wait()  # all threads in the loop together
+        for p in ps:
+            v, j = value(p).full().ravel(), jac(p).full()
+            if not (np.allclose(v, np.asarray(jf(jnp.array(p))), rtol=1e-12, atol=1e-14)
+                    and np.allclose(j, np.asarray(jax.jacfwd(jf)(jnp.array(p))), rtol=1e-12,
+                                    atol=1e-14)):
+                bad.append(p)
+
+    threads = [threading.Thread(target=run, args=(ps,)) for ps in points]
+    [t.start() for t in threads]
+    [t.join() for t in threads]
+    assert not bad
+    # no call lost from the counters: three times what one thread's points cost on their own
+    alone = jax_function(jf, 3, speculate=True)
+    va, ja = ca.Function("av", [x], [alone(x)]), ca.Function("aj", [x], [ca.jacobian(alone(x), x)])
+    for p in points[0]:
+        va(p), ja(p)
+    assert spec.usage()["calls"] == {k: 3 * n for k, n in alone.usage()["calls"].items()}
+    # and each thread's Jacobian came from its own value call: one evaluation per point, as alone
+    assert spec.usage()["evaluations"] == {"value": 0, "jacobian": 600, "hessian": 0}
+
+
 def test_bridge_is_float64_and_refuses_float32_outputs():
     f = jax_function(lambda x: jnp.stack([x[0] * (1 + 1e-12)]), 1)
     assert f(1.0).full().dtype == np.float64 and float(f(1.0)) - 1.0 == pytest.approx(1e-12)
@@ -188,6 +228,23 @@ def test_cruise_trim_lift_equals_weight_and_matches_hand_arithmetic(lowfi):
     assert float(loads.coefficients[0]) == pytest.approx(cl_needed, rel=1e-5)
     assert abs(float(loads.force_wind[1])) < 1e-4 * ac.weight  # thrust balances drag
     assert abs(float(loads.moment_body[1])) < 1e-4 * ac.weight * ac.reference.chord
+
+
+def test_starts_side_by_side_give_the_trims_of_starts_one_after_another(lowfi):
+    # solve_trim runs its starts on threads where it may use several cores; every start is the
+    # same IPOPT run either way, so the chosen trim, its power, the iterations and the other
+    # local optima are identical to the serial solve's
+    for speed, kw in ((0.0, {}), (24.0, {}), (5.0, {"fixed": {"tilt_deg": 0.0,
+                                                           "rpm_hover": 0.0}})):
+        one = solve_trim(lowfi, speed, threads=1, **kw)
+        side = solve_trim(lowfi, speed, threads=3, **kw)
+        assert (one.status, one.power_W, one.iterations) == (side.status, side.power_W,
+                                                             side.iterations)
+        np.testing.assert_array_equal(one.inputs, side.inputs)
+        assert len(one.alternatives) == len(side.alternatives)
+        for (xa, pa), (xb, pb) in zip(one.alternatives, side.alternatives):
+            np.testing.assert_array_equal(xa, xb)
+            assert pa == pb
 
 
 def test_requests_outside_the_box_or_infeasible_return_a_status(lowfi):

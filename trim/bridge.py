@@ -23,6 +23,9 @@ arrays read at every call: the arrays are arguments of the compiled kernels, not
 into them, so giving ``box.value`` new arrays of the same shapes changes the function without
 compiling anything again (``trim.refine`` updates its corrected model this way each round).
 
+Solvers that share one bridged function may run on several threads at once (``solve_trim`` runs
+its starts side by side): the last-point cache and the call counts are kept per thread.
+
 Everything is float64: the bridge refuses to run if JAX's x64 mode is off, and checks the dtype
 that the JAX function returns.
 """
@@ -99,6 +102,19 @@ def _jitted(f, fp, m: int, n: int, value_kernel):
     return value_kernel or value, jac, hes
 
 
+class _LastPoint(threading.local):
+    """The last point's value ``f`` and Jacobian ``j``, each ``(key, array)``, for the thread
+    that asks (every thread starts empty), and that thread's tallies per level (``calls``,
+    ``computed``, ``seconds``): no two threads add to the same number, so none is lost, and no
+    lock is taken in the solvers' loop. Each thread's tallies are listed in ``tallies``."""
+
+    def __init__(self, tallies: list):
+        self.f = (None, None)
+        self.j = (None, None)
+        self.calls, self.computed, self.seconds = [0, 0, 0], [0, 0, 0], [0.0, 0.0, 0.0]
+        tallies.append((self.calls, self.computed, self.seconds))  # atomic
+
+
 class _Kernels:
     """The jitted JAX functions and the sparsity patterns shared by the three levels."""
 
@@ -127,13 +143,11 @@ class _Kernels:
         # jitted) shares its compiled programs
         self.f, self.jac, self.hes = _jitted(f, fp, m, n, value_kernel)
         # IPOPT asks for the objective and the constraints (and their derivatives) separately at
-        # the same point; one evaluation serves both (the last point's value and Jacobian)
-        self._last_f = (None, None)
-        self._last_j = (None, None)
-        # per level: callback calls, evaluations (calls the cache did not answer) and seconds
-        self.calls = [0, 0, 0]
-        self.computed = [0, 0, 0]
-        self.seconds = [0.0, 0.0, 0.0]
+        # the same point; one evaluation serves both (the last point's value and Jacobian). The
+        # last point is kept per thread: solvers that share this function may run side by side
+        # (trim.solve_trim's starts), each asking about its own point
+        self._tallies: list = []
+        self._last = _LastPoint(self._tallies)
         # compile value and Jacobian now (once), not inside the first solve (a speculating bridge
         # never evaluates the value alone); the Hessian compiles on first use, as
         # limited-memory IPOPT never asks for it
@@ -170,27 +184,36 @@ class _Kernels:
         parts = [kernel(xp[s:s + self.B], p) for s in range(0, len(xp), self.B)]
         return jax.tree.map(lambda *a: np.concatenate(a)[:self.N], *parts)
 
+    def tally(self, which: int) -> list:
+        """Per level, summed over threads: callback calls (``which`` 0), evaluations, the calls
+        the last-point cache did not answer (1), and seconds (2)."""
+        return [sum(t[which][level] for t in list(self._tallies)) for level in range(3)]
+
     def _key(self, x):  # the point, and which arrays it was evaluated with
         return (x.tobytes(), self.box.version)
 
-    def value(self, x):
+    def value(self, x, last=None):
+        """The outputs at ``x``; ``last``: this thread's :class:`_LastPoint` (looked up if not
+        given)."""
         key = self._key(x)
-        if self._last_f[0] != key:
+        last = last if last is not None else self._last
+        if last.f[0] != key:
             if self.speculate:  # the Jacobian with the value: IPOPT asks for it next
-                self.jacobian(x)
+                self.jacobian(x, last)
             else:
-                self.computed[0] += 1
-                self._last_f = (key, self.run(self.f, x))
-        return self._last_f[1]
+                last.computed[0] += 1
+                last.f = (key, self.run(self.f, x))
+        return last.f[1]
 
-    def jacobian(self, x):
+    def jacobian(self, x, last=None):
         key = self._key(x)
-        if self._last_j[0] != key:
-            self.computed[1] += 1
+        last = last if last is not None else self._last
+        if last.j[0] != key:
+            last.computed[1] += 1
             J, y = self.run(self.jac, x)
-            self._last_j = (key, J)
-            self._last_f = (key, y)
-        return self._last_j[1]
+            last.j = (key, J)
+            last.f = (key, y)
+        return last.j[1]
 
 
 class JaxCallback(ca.Callback):
@@ -252,19 +275,20 @@ class JaxCallback(ca.Callback):
         """The output's nonzeros (column-major) at the stacked points ``x``, counted and timed
         per level (:meth:`usage`)."""
         t0 = time.perf_counter()
+        last = self.k._last
         try:
-            return self._compute(x.reshape(self.k.N, self.k.n))
+            return self._compute(x.reshape(self.k.N, self.k.n), last)
         finally:
-            self.k.calls[self.level] += 1
-            self.k.seconds[self.level] += time.perf_counter() - t0
+            last.calls[self.level] += 1
+            last.seconds[self.level] += time.perf_counter() - t0
 
-    def _compute(self, x):
+    def _compute(self, x, last):
         k = self.k
         if self.level == 0:
-            return k.value(x).ravel()
+            return k.value(x, last).ravel()
         if self.level == 1:
-            return k.jacobian(x).ravel()[k.order1]
-        k.computed[2] += 1
+            return k.jacobian(x, last).ravel()[k.order1]
+        last.computed[2] += 1
         H = k.run(k.hes, x)  # (N, m, n, n): d J[i, k, j] / d x[i, l]
         return H.ravel()[k.order2]  # the second output, d(dy/dx)/dy, has no nonzeros
 
@@ -274,8 +298,9 @@ class JaxCallback(ca.Callback):
         optimisation's time goes."""
         k = self.k
         names = ("value", "jacobian", "hessian")
-        return {"calls": dict(zip(names, k.calls)), "evaluations": dict(zip(names, k.computed)),
-                "seconds": dict(zip(names, k.seconds))}
+        return {"calls": dict(zip(names, k.tally(0))),
+                "evaluations": dict(zip(names, k.tally(1))),
+                "seconds": dict(zip(names, k.tally(2)))}
 
     # -- derivatives
     def has_jac_sparsity(self, oind, iind):

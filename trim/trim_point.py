@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -26,6 +27,7 @@ import numpy as np
 
 from .bridge import casadi_name
 from .model import TrimModel
+from .workers import cores
 
 __all__ = ["TrimResult", "solve_trim", "controls_dict", "trim_residuals", "mass_properties",
            "trim_nlp", "TrimNLP", "G"]
@@ -169,10 +171,12 @@ class TrimNLP:
         reg = 1e-4 * ((x8[1] / 10.0) ** 2 + (x8[6] / 10.0) ** 2)
         return ca.vertcat(*g), o["power"] / 1000.0, reg
 
-    def get_solver(self, warm: bool, max_iter: int | None):
+    def get_solver(self, warm: bool, max_iter: int | None, slot: int = 0):
         """IPOPT on this NLP: cold, or warm-started from a neighbour's primal and dual solution,
-        optionally with a lower iteration cap (corridor sweeps); built once each."""
-        key = (warm, max_iter)
+        optionally with a lower iteration cap (corridor sweeps); built once each. Starts solved
+        side by side each take their own ``slot`` (an IPOPT instance and its statistics are not
+        shared between threads)."""
+        key = (warm, max_iter, slot)
         if key not in self._solvers:
             opts = dict(self._opts)
             if warm:
@@ -183,7 +187,7 @@ class TrimNLP:
             if max_iter:
                 opts["ipopt.max_iter"] = int(max_iter)
             name = casadi_name(f"trim_{self.model.name}_{'warm' if warm else 'cold'}_"
-                               f"{max_iter or 'x'}{'_elastic' if self.elastic else ''}")
+                               f"{max_iter or 'x'}{'_elastic' if self.elastic else ''}_{slot}")
             self._solvers[key] = ca.nlpsol(name, "ipopt", self.problem, opts)
         return self._solvers[key]
 
@@ -201,7 +205,7 @@ class TrimNLP:
         return [np.array([gs[n] for n in self.names]) for gs in order]
 
     def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props, lam=None, max_iter=None,
-              weight=0.0):
+              weight=0.0, slot: int = 0):
         n_u = len(self.names)
         lbx = np.zeros(n_u)
         ubx = np.ones(n_u)
@@ -215,7 +219,7 @@ class TrimNLP:
             u0 = np.r_[u0, np.zeros(n_s)]
         t0 = time.perf_counter()
         args = dict(x0=u0, p=[speed, gamma, *mass_props, weight], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
-        solver = self.get_solver(lam is not None, max_iter)
+        solver = self.get_solver(lam is not None, max_iter, slot)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         sol = solver(**args)
@@ -318,11 +322,20 @@ def _symmetric_candidate(nlp: TrimNLP, sym: TrimResult, fixed: dict, gamma, mass
     return (True, -out["power"], u, x, res, out, st, 0.0)
 
 
+def start_threads(n_starts: int) -> int:
+    """How many of a trim's ``n_starts`` starts run side by side by default: all of them where
+    this process may run on several cores, one in a corridor or sweep worker (pinned to one core).
+    A thread waits for Python's lock in the bridge's callbacks part of the time, so three starts
+    on two cores finish sooner on three threads than on two."""
+    return n_starts if cores() > 1 else 1
+
+
 def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                asymmetric: bool = False, fixed: dict | None = None, x0: dict | None = None,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
                cg=None, max_starts: int | None = None, max_iter: int | None = None,
-               elastic: bool = False, elastic_weights: tuple | None = None) -> TrimResult:
+               elastic: bool = False, elastic_weights: tuple | None = None,
+               threads: int | None = None) -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
@@ -335,7 +348,9 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     a fast least-violation point where none does (what the corridor uses).
     ``elastic_weights`` replaces the penalty weights tried in turn (default
     :data:`ELASTIC_WEIGHTS`): the corridor continues from a neighbour's least-violation point at
-    the last weight alone.
+    the last weight alone. ``threads`` runs that many starts side by side (default
+    :func:`start_threads`: one per core this process may use, so one in a pinned worker); the
+    result does not depend on it.
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
     fixed = dict(fixed or {})
@@ -373,30 +388,45 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         starts.insert(0, np.array([x0.get(n, s) for n, s in zip(nlp.names, starts[0])]))
     lams = [lam0 if (x0 and k == 0) else None for k in range(len(starts))]
 
-    def attempt(start, lam, weight):
-        u, st, dt = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter,
-                              weight)
+    def attempt(start, lam, weight, slot=0):
+        t0 = time.perf_counter()
+        u, st, _ = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter,
+                             weight, slot)
         x = nlp.inputs(u, speed)
         res, out = nlp.residuals(x, flight_path_angle, mass_props)
         worst = max(abs(v) for v in res.values())
         ok = st.get("success", False) and worst < tol
-        return (ok, -out["power"] if ok else -worst, u, x, res, out, st, dt)
+        return (ok, -out["power"] if ok else -worst, u, x, res, out, st, time.perf_counter() - t0)
 
+    weights = (tuple(elastic_weights or ELASTIC_WEIGHTS)) if elastic else (0.0,)
+    runs = list(zip(starts, lams))[:max_starts]
+    t_begin = time.perf_counter()
+    tried = []
+    if x0:  # a warm start that works is kept (corridor sweeps): the other starts only if not
+        tried.append(attempt(*runs[0], weights[0]))
+        runs = [] if tried[0][0] else runs[1:]
+    n_par = min(len(runs), start_threads(len(runs)) if threads is None else max(1, int(threads)))
+    if n_par > 1:
+        # the starts side by side: IPOPT runs outside Python's lock and JAX inside its own, so
+        # threads overlap on several cores; each start has its own IPOPT (slot), and the results
+        # are the same numbers as one after another
+        slots = range(len(tried), len(tried) + len(runs))
+        for k, (_, lam) in zip(slots, runs):  # built here, not by two threads at once
+            nlp.get_solver(lam is not None, max_iter, k)
+        with ThreadPoolExecutor(max_workers=n_par) as pool:
+            tried += list(pool.map(lambda a: attempt(a[1][0], a[1][1], weights[0], a[0]),
+                                   zip(slots, runs)))
+    else:
+        tried += [attempt(start, lam, weights[0]) for start, lam in runs]
     best = None
     iters = 0
-    t_total = 0.0
-    weights = (tuple(elastic_weights or ELASTIC_WEIGHTS)) if elastic else (0.0,)
     local = []  # every start's trim: the other local optima (refine asks the oracle there too)
-    for start, lam in list(zip(starts, lams))[:max_starts]:
-        cand = attempt(start, lam, weights[0])
+    for cand in tried:
         iters += int(cand[6].get("iter_count", 0))
-        t_total += cand[7]
         if cand[0]:
             local.append((cand[3], -cand[1]))
         if best is None or (cand[0], cand[1]) > (best[0], best[1]):
             best = cand
-        if cand[0] and x0:
-            break  # a warm start that works is kept (corridor sweeps)
     for weight in weights[1:]:
         if best[0]:
             break
@@ -404,9 +434,9 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         # from the least-violation point found so far
         cand = attempt(nlp.lo + nlp.width * best[2], best[6]["lam"], weight)
         iters += int(cand[6].get("iter_count", 0))
-        t_total += cand[7]
         if (cand[0], cand[1]) > (best[0], best[1]) or not cand[0]:
             best = cand  # the escalated point names the limits of an infeasible cell
+    t_total = time.perf_counter() - t_begin
     if asymmetric and sym.ok and not elastic:
         cand = _symmetric_candidate(nlp, sym, fixed, flight_path_angle, mass_props, tol)
         if cand is not None and (cand[0], cand[1]) > (best[0], best[1]):
