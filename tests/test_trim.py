@@ -686,6 +686,33 @@ def test_trim_with_a_saved_surrogate_stays_in_its_training_box(tmp_path):
     assert far.status == "outside_trusted_box"
 
 
+def test_a_saved_model_trims_the_same_bits_from_its_kept_traced_programs(tmp_path):
+    from vtol_aero import exported
+
+    out = tmp_path / "ann"
+    assert main(["train", "--model", "ann", "--data", "trim", "--out", str(out), "--steps",
+                 "50", "--quiet", "--seed", "3"]) == 0
+    before = exported.folder()
+    try:
+        exported.enable(None)
+        plain = solve_trim(TrimModel.load(out), 12.0)  # traced in this process, nothing kept
+        kept = tmp_path / "traces"
+        exported.enable(kept)
+        first = TrimModel.load(out)  # traces, and keeps the programs
+        assert first.trace_key and first.trace_key == TrimModel.load(out).trace_key
+        r1 = solve_trim(first, 12.0)
+        files = {q.name: q.stat().st_mtime_ns for q in kept.glob("*.jaxexport")}
+        assert files
+        r2 = solve_trim(TrimModel.load(out), 12.0)  # a new model object: loads them
+        assert {q.name: q.stat().st_mtime_ns for q in kept.glob("*.jaxexport")} == files
+    finally:
+        exported.enable(before)
+    for r in (r1, r2):
+        assert r.status == plain.status
+        np.testing.assert_array_equal(r.inputs, plain.inputs)
+        assert r.power_W == plain.power_W
+
+
 def test_asymmetric_trim_balances_lateral_loads(lowfi):
     r = solve_trim(lowfi, 30.0, asymmetric=True, fixed={"rpm_hover": 0.0})
     assert r.ok, r.message

@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vtol_aero.exported import Persisted
+
 __all__ = ["jax_function", "JaxCallback", "ParamBox", "registry_size", "casadi_name"]
 
 _REGISTRY: list = []  # every callback handed to CasADi, kept alive for the process
@@ -79,10 +81,11 @@ class ParamBox:
 _JITTED: dict = {}  # id(f) -> (f, jitted value, Jacobian and Hessian kernels): see _jitted
 
 
-def _jitted(f, fp, m: int, n: int, value_kernel):
+def _jitted(f, fp, m: int, n: int, value_kernel, persist: str | None = None):
     """The jitted kernels of ``f``, made once per function object: every callback that wraps the
     same ``f`` (another node count, a chunked batch) runs the same compiled programs, for each
-    shape of points it is given."""
+    shape of points it is given. ``persist``: the key under which the value and Jacobian
+    kernels' traced programs are kept between runs (see :mod:`vtol_aero.exported`)."""
     entry = _JITTED.get(id(f))  # f is kept in its entry, so its id is never another's
     if entry is None:
         def with_value(x, p):
@@ -96,10 +99,32 @@ def _jitted(f, fp, m: int, n: int, value_kernel):
         entry = (f, jax.jit(jax.vmap(fp, in_axes=(0, None))),
                  jax.jit(jax.vmap(jac(with_value, has_aux=True), in_axes=(0, None))),
                  jax.jit(jax.vmap(jax.jacfwd(jax.jacfwd(fp)), in_axes=(0, None))))  # (N,m,n,n)
+        if persist:  # the Hessian is rare (exact-Hessian IPOPT): it is traced where it is used
+            entry = (f, Persisted(entry[1], f"{persist}\nvalue"),
+                     Persisted(entry[2], f"{persist}\njacobian {jac.__name__}"), entry[3])
         with _LOCK:
             _JITTED[id(f)] = entry
     _, value, jac, hes = entry
-    return value_kernel or value, jac, hes
+    if value_kernel is not None:
+        value = value_kernel
+        if persist:  # the caller's kernel, wrapped once (its programs are kept per shape)
+            held = _JITTED.get(id(value_kernel))
+            if held is None:
+                held = (value_kernel, Persisted(value_kernel, f"{persist}\nvalue"))
+                with _LOCK:
+                    _JITTED[id(value_kernel)] = held
+            value = held[1]
+    return value, jac, hes
+
+
+def _check_outputs(shape, dtype) -> None:
+    """The bridge's clear errors for a function that does not return a flat float64 vector."""
+    if len(shape) != 1:
+        raise ValueError(f"trim.bridge: the function returns shape {tuple(shape)}; expected a "
+                         "flat vector (n_out,). Fix: return jnp.ravel(...) or stack outputs.")
+    if dtype != jnp.float64:
+        raise TypeError(f"trim.bridge: the function returns {dtype}; expected float64. "
+                        "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
 
 
 class _LastPoint(threading.local):
@@ -119,7 +144,8 @@ class _Kernels:
     """The jitted JAX functions and the sparsity patterns shared by the three levels."""
 
     def __init__(self, f, n_in: int, batch: int, params: ParamBox | None = None,
-                 speculate: bool = False, value_kernel=None, chunk: int | None = None):
+                 speculate: bool = False, value_kernel=None, chunk: int | None = None,
+                 persist: str | None = None, n_out: int | None = None):
         if not jax.config.jax_enable_x64:
             raise RuntimeError("trim.bridge: JAX is in float32 mode. Fix: import vtol_aero first, "
                                "or set jax.config.update('jax_enable_x64', True).")
@@ -127,21 +153,20 @@ class _Kernels:
         self.box = params if params is not None else ParamBox(())
         self.speculate = bool(speculate)
         fp = f if params is not None else (lambda x, _p: f(x))
-        probe = jax.eval_shape(fp, jax.ShapeDtypeStruct((self.n,), jnp.float64), self.box.value)
-        if probe.ndim != 1:
-            raise ValueError(f"trim.bridge: the function returns shape {probe.shape}; expected a "
-                             "flat vector (n_out,). Fix: return jnp.ravel(...) or stack outputs.")
-        if probe.dtype != jnp.float64:
-            raise TypeError(f"trim.bridge: the function returns {probe.dtype}; expected float64. "
-                            "Fix: compute in float64 (jax_enable_x64) and do not cast down.")
-        self.m = int(probe.shape[0])
+        # the outputs' shape and dtype: from a trace of f (about 0.2 s for a surrogate), or, where
+        # the caller states n_out, from the first Jacobian's pass below
+        probe = None if n_out else jax.eval_shape(
+            fp, jax.ShapeDtypeStruct((self.n,), jnp.float64), self.box.value)
+        if probe is not None:
+            _check_outputs(probe.shape, probe.dtype)
+        self.m = int(n_out) if n_out else int(probe.shape[0])
         n, m, N = self.n, self.m, self.N
         # the kernels run on blocks of B points (the last one padded by repeating its final
         # point), so every batch of a given chunk size runs one compiled program
         self.B = N if not chunk else max(1, int(chunk))
         # level 0: jit(vmap(f)) over (points, params); a caller's own (the same function, already
         # jitted) shares its compiled programs
-        self.f, self.jac, self.hes = _jitted(f, fp, m, n, value_kernel)
+        self.f, self.jac, self.hes = _jitted(f, fp, m, n, value_kernel, persist)
         # IPOPT asks for the objective and the constraints (and their derivatives) separately at
         # the same point; one evaluation serves both (the last point's value and Jacobian). The
         # last point is kept per thread: solvers that share this function may run side by side
@@ -154,7 +179,11 @@ class _Kernels:
         zeros = np.zeros((self.B, n))
         if not self.speculate:
             jax.block_until_ready(self.f(zeros, self.box.value))
-        jax.block_until_ready(self.jac(zeros, self.box.value))
+        y = jax.block_until_ready(self.jac(zeros, self.box.value))[1]
+        if y.shape[1:] != (m,) or y.dtype != jnp.float64:
+            _check_outputs(y.shape[1:], y.dtype)
+            raise ValueError(f"trim.bridge: the function returns {y.shape[1]} outputs; the caller "
+                             f"said n_out={m}. Fix: pass the function's own output count.")
         # level 1: block-diagonal (N m) x (N n); nonzeros in column-major order
         i, k, j = np.meshgrid(np.arange(N), np.arange(m), np.arange(n), indexing="ij")
         rows1, cols1 = (i * m + k).ravel(), (i * n + j).ravel()
@@ -333,7 +362,8 @@ def casadi_name(name: str) -> str:
 def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
                  opts: dict | None = None, params: ParamBox | None = None,
                  speculate: bool = False, value_kernel=None,
-                 chunk: int | None = None) -> JaxCallback:
+                 chunk: int | None = None, persist: str | None = None,
+                 n_out: int | None = None) -> JaxCallback:
     """Wrap ``f: (n_in,) -> (n_out,)`` (a pure JAX function) as a CasADi function; with
     ``params``, ``f(x, params.value)``, the arrays read at each call (see the module docstring).
 
@@ -347,9 +377,13 @@ def jax_function(f, n_in: int, batch: int | None = None, name: str = "jax_fun",
     stacked (N * n_out,), evaluated in one vmapped call, with a block-diagonal Jacobian and Hessian.
     ``chunk=B`` evaluates them in blocks of B points instead (the last padded): one compiled
     program then serves every N, and every callback of the same ``f`` object shares it (the
-    kernels are jitted once per function object). The returned object is a ``casadi.Function``;
-    it and its derivative callbacks stay alive for the process (see the module docstring).
+    kernels are jitted once per function object). ``persist``: a key naming everything ``f``
+    closes over (``TrimModel.trace_key``); the value and Jacobian kernels' traced programs are
+    then kept between runs under it, where :mod:`vtol_aero.exported` is on. The returned object
+    is a ``casadi.Function``; it and its derivative callbacks stay alive for the process (see the
+    module docstring). ``n_out``: how many outputs ``f`` returns, where the caller knows (it
+    saves a trace of ``f``; the first evaluation checks it).
     """
     kernels = _Kernels(f, n_in, 1 if batch is None else batch, params, speculate,
-                       value_kernel, chunk)
+                       value_kernel, chunk, persist, n_out)
     return _keep(JaxCallback(casadi_name(name), kernels, 0, opts))

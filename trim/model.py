@@ -3,6 +3,7 @@ inputs, the outputs it returns, the box it can be trusted in, and the aircraft i
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 
 from vtol_aero.aircraft import Aircraft, load_aircraft
 from vtol_aero.data import ModelFileError
+from vtol_aero.exported import digest
 from vtol_aero.model import LowFidelityModel, require_float64
 from vtol_aero.paper import OUTPUTS, PAPER_INPUTS, paper_function
 
@@ -55,6 +57,9 @@ class TrimModel:
     origin: tuple | None = field(default=None, repr=False)
     # an ensemble's spread: f(x (m, 8)) -> (m, k) standard deviation of the members (else None)
     spread: object = field(default=None, repr=False)
+    # names everything the model's function closes over (its files, its aircraft), so its traced
+    # programs can be kept between runs (vtol_aero.exported); None: a model built in this process
+    trace_key: str | None = field(default=None, repr=False)
 
     def __post_init__(self):
         missing = [o for o in ("CL", "CD", "Cm", "power") if o not in self.outputs]
@@ -99,7 +104,8 @@ class TrimModel:
         """This model as a CasADi function through the bridge (``batch``: N points stacked;
         ``speculate``: see :func:`trim.bridge.jax_function`)."""
         f = jax_function(self.pfun, 8, batch=batch, name=name, params=self.params,
-                         speculate=speculate, value_kernel=self._batched)
+                         speculate=speculate, value_kernel=self._batched,
+                         persist=self.trace_key, n_out=len(self.outputs))
         if batch is None and speculate and self._kernels is None:
             self._kernels = f.k
         return f
@@ -147,7 +153,8 @@ class TrimModel:
         m = LowFidelityModel(aircraft, inplane_force=inplane_force)
         return TrimModel("lowfi+inplane" if inplane_force else "lowfi", paper_function(m),
                          OUTPUTS, dict(LOWFI_BOX), m.aircraft,
-                         origin=("lowfi", m.aircraft, bool(inplane_force)))
+                         origin=("lowfi", m.aircraft, bool(inplane_force)),
+                         trace_key=f"lowfi {bool(inplane_force)}\n{digest(m.aircraft)}")
 
     @staticmethod
     def from_surrogate(sur, box: dict, aircraft=None, name: str | None = None) -> TrimModel:
@@ -177,6 +184,7 @@ class TrimModel:
             model.spread = base.spread
             model.origin = ("folder", str(folder), model.aircraft)
             return model
+        files = _model_digests(folder)  # before and after: a folder rewritten meanwhile gets none
         sur = load_any(folder, aircraft)
         members = sur.members if isinstance(sur, Ensemble) else [sur]
         first = folder / "member-0" if isinstance(sur, Ensemble) else folder
@@ -202,6 +210,8 @@ class TrimModel:
                               model.aircraft)
             model.spread = sur.spread
         model.origin = ("folder", str(folder), model.aircraft)
+        if files and files == _model_digests(folder):
+            model.trace_key = f"folder\n{files}\n{digest(model.aircraft)}"
         return model
 
     def portable(self, scratch) -> tuple:
@@ -227,3 +237,14 @@ class TrimModel:
         if origin[0] == "lowfi":
             return TrimModel.lowfi(origin[1], *origin[2:])
         return TrimModel.load(origin[1], origin[2])
+
+
+def _model_digests(folder: Path) -> str:
+    """The recorded sha256 of every model.json in a model folder (an ensemble's members), which
+    covers its weights (``vtol_aero.training``); empty where one cannot be read."""
+    try:
+        found = sorted(folder.rglob("model.json"))
+        return " ".join(f"{q.relative_to(folder)}:{json.loads(q.read_text())['sha256']}"
+                        for q in found)
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""

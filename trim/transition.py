@@ -135,9 +135,11 @@ def _node_function(model: TrimModel, n: int):
                 return pfun(spread @ z, p)[idx]
 
             model.cache["transition node"] = node
-        model.cache[key] = jax_function(model.cache["transition node"], 6, batch=n,
-                                        name=f"{model.name}_transition", params=model.params,
-                                        speculate=True, chunk=NODE_CHUNK)
+        model.cache[key] = jax_function(
+            model.cache["transition node"], 6, batch=n, name=f"{model.name}_transition",
+            params=model.params, speculate=True, chunk=NODE_CHUNK,
+            persist=model.trace_key and f"{model.trace_key}\ntransition node",
+            n_out=len(_NODE_OUTPUTS))
     return model.cache[key]
 
 

@@ -1193,8 +1193,9 @@ def compile_cache() -> str | None:
     compile it again: JAX's persistent compilation cache in ``$XDG_CACHE_HOME/vtol-aero/jax``
     (``~/.cache/vtol-aero/jax``), at most 2 GB, oldest entries dropped first. A folder given in
     ``JAX_COMPILATION_CACHE_DIR`` is used instead; ``VTOL_AERO_CACHE=off`` turns the cache off.
-    The folder is set in the environment too, so worker processes share it. Returns the folder
-    used (None: off, or the folder cannot be made)."""
+    The folder is set in the environment too, so worker processes share it. The traced programs
+    are kept in its ``traces`` subfolder (:mod:`vtol_aero.exported`). Returns the folder used
+    (None: off, or the folder cannot be made)."""
     import jax
 
     if os.environ.get("VTOL_AERO_CACHE", "").lower() in ("off", "0", "no", "false"):
@@ -1216,6 +1217,10 @@ def compile_cache() -> str | None:
         os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = size
         _repair_cache(Path(folder))
     jax.config.update("jax_compilation_cache_dir", folder)
+    # and the traced programs (vtol_aero.exported), in it: a second run skips the trace too
+    from . import exported
+
+    exported.enable(Path(folder) / "traces")
     # keep programs that compile in 0.1 s or more (JAX's default keeps those of 1 s or more):
     # a model's lattice assembly compiles in under a second at every start of a command or a
     # worker; kept, a worker starts about 0.9 s sooner. Workers read it from the environment
