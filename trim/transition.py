@@ -435,7 +435,7 @@ def transition(model: TrimModel, v_final: float = 35.0, nodes: int = 60,
     inp[:, 5] = inp[:, 4]
     inp = np.clip(inp, lo, hi)
     # recompute the dynamics with the model, outside the optimiser
-    outs = np.array([[model.outputs_at(inp[k])[name] for name in model.outputs] for k in range(n)])
+    outs = np.array([list(model.outputs_at(inp[k]).values()) for k in range(n)])  # one a node
     oi = {k: outs[:, i] for i, k in enumerate(model.outputs)}
     L, D = oi["CL"] * qs, oi["CD"] * qs
     g_ = np.arctan2(Sv[1], Sv[0] + _EPS)
