@@ -114,9 +114,10 @@ def _mlp(n_in, n_out, width, depth, activation, key, zero_last=False):
 
     if key is None:
         # a skeleton whose arrays a saved model replaces: shapes only, zeros, no random draws
-        # (each eager draw compiles on its own: about 1.4 s of every load of a PIML-A)
+        # (each eager draw compiles on its own: about 1.4 s of every load of a PIML-A), and
+        # numpy zeros (jnp.zeros compiles a broadcast per shape: 9 of them, 0.25 s a load)
         shapes = eqx.filter_eval_shape(make, jax.random.PRNGKey(0))
-        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype)
+        return jax.tree.map(lambda a: np.zeros(a.shape, a.dtype)
                             if isinstance(a, jax.ShapeDtypeStruct) else a, shapes)
     net = make(key)
     if zero_last:  # starts as "no correction"
@@ -379,12 +380,12 @@ def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | N
     them (both for loading, where the saved arrays replace them)."""
     cfg = config.resolved()
     model = model or LowFidelityModel("default")
-    key = jax.random.PRNGKey(0) if key is None else key
     x_train = np.asarray(x_train, dtype=float)
     xn = Normaliser.fit(x_train)
     yn = Normaliser.fit(y_train)
     n_out = len(cfg.outputs)
-    k1, k2 = (None, None) if skeleton else jax.random.split(key)
+    k1, k2 = (None, None) if skeleton else jax.random.split(
+        jax.random.PRNGKey(0) if key is None else key)
     if cfg.kind == "lowfi":
         return LowFiSurrogate(xn, yn, cfg, model)
     if cfg.kind == "ann":
