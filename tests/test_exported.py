@@ -103,3 +103,41 @@ def test_an_aircraft_digest_follows_its_content_not_its_identity():
     moved = dataclasses.replace(a, mass=dataclasses.replace(
         a.mass, cg=a.mass.cg + np.array([0.0, 0.0, 1e-12])))
     assert exported.digest(moved) != exported.digest(a)
+
+
+def test_call_kept_loads_without_a_trace_and_a_kept_lattice_is_the_assembled_one(kept):
+    traces = []
+
+    @jax.jit
+    def f(d, v):
+        traces.append(1)
+        return d["m"] @ v, jnp.sum(d["m"])
+
+    args = ({"m": np.arange(6.0).reshape(2, 3)}, np.array([1.0, -1.0, 0.5]))
+    first = exported.call_kept(f, "toy", *args)
+    files = {q.name: q.stat().st_mtime_ns for q in kept.glob("*.jaxexport")}
+    exported._KEPT.clear()  # another process's view: nothing of f in memory
+    f.clear_cache()
+    again = exported.call_kept(f, "toy", *args)
+    assert traces == [1]
+    assert {q.name: q.stat().st_mtime_ns for q in kept.glob("*.jaxexport")} == files
+    for u, v in zip(first, again, strict=True):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+
+    # the default aircraft's lattice through the kept program, against the assembly compiled
+    # directly (what build_vortex_lattice ran before): every field, bit for bit
+    from vtol_aero import vlm
+    from vtol_aero.model import LowFidelityModel
+
+    geom = LowFidelityModel("default").geometry
+    exported._KEPT.clear()
+    built = [vlm.build_vortex_lattice(geom) for _ in range(2)]  # traced and kept, then read
+    assert any(kept.glob("*.jaxexport"))
+    direct = jax.jit(vlm.assemble_vortex_lattice, static_argnames=("n_strips", "inverse"))(
+        {k: getattr(geom, k) for k in vlm._ARRAY_FIELDS}, geom.strip, geom.component,
+        geom.n_strips, inverse=True)
+    for vl in built:
+        assert vl.n_strips == direct.n_strips
+        for a, b in zip(jax.tree.leaves(vl), jax.tree.leaves(direct), strict=True):
+            assert np.asarray(a).dtype == np.asarray(b).dtype
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

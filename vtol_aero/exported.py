@@ -36,7 +36,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-__all__ = ["enable", "folder", "Persisted", "digest", "MAX_BYTES"]
+__all__ = ["enable", "folder", "Persisted", "call_kept", "digest", "MAX_BYTES"]
 
 MAGIC = b"vtol-aero jax.export 1\n"
 # the folder's size limit; the least recently written entries are removed beyond it (an entry of
@@ -151,26 +151,54 @@ class Persisted:
         return fn
 
     def _load_or_trace(self, x, p):
-        where = folder()
-        if where is None:
+        if folder() is None:
             return self.jitted
         leaves, tree = jax.tree.flatten(p)
-        spec = [jax.ShapeDtypeStruct(np.shape(a), np.result_type(a)) for a in [x, *leaves]]
-        name = hashlib.sha256("\n".join(
-            [_code_digest(), self.key, str(tree)]
-            + [f"{s.dtype.str} {s.shape}" for s in spec]).encode()).hexdigest()
-        path = where / f"{name}.jaxexport"
-        exp = _read(path)
-        if exp is None:
-            jitted = self.jitted
+        jitted = self.jitted
 
-            def flat(x, *leaves):
-                return jitted(x, jax.tree.unflatten(tree, leaves))
+        def flat(x, *leaves):
+            return jitted(x, jax.tree.unflatten(tree, leaves))
 
-            exp = jax.export.export(jax.jit(flat))(*spec)
-            _write(path, exp.serialize())
-        call = exp.call
+        call = _exported(flat, f"{self.key}\n{tree}", [x, *leaves]).call
         return jax.jit(lambda x, p: call(x, *jax.tree.leaves(p)))
+
+
+_KEPT: dict = {}  # (key, argument signature) -> the kept program's jitted call (call_kept)
+
+
+def call_kept(jitted, key: str, *args):
+    """``jitted(*args)`` through a kept traced program: for a function called once per process
+    (a lattice's assembly), whose arguments are arrays or pytrees of arrays and whose result is
+    a tuple of arrays (``jax.export`` writes plain containers only). Everything static is the
+    caller's to put in ``key``. With the folder off, ``jitted(*args)``."""
+    if folder() is None:
+        return jitted(*args)
+    leaves, tree = jax.tree.flatten(args)
+    sig = (key, str(tree), tuple((np.shape(a), np.result_type(a).str) for a in leaves))
+    fn = _KEPT.get(sig)
+    if fn is None:
+        with _LOCK:
+            fn = _KEPT.get(sig)
+            if fn is None:
+                def flat(*leaves):
+                    return jitted(*jax.tree.unflatten(tree, leaves))
+
+                fn = _KEPT[sig] = jax.jit(_exported(flat, f"{key}\n{tree}", leaves).call)
+    return fn(*leaves)
+
+
+def _exported(flat, key: str, args):
+    """The exported program of ``flat(*args)`` (arrays): read from the folder, or traced and
+    saved there."""
+    spec = [jax.ShapeDtypeStruct(np.shape(a), np.result_type(a)) for a in args]
+    name = hashlib.sha256("\n".join([_code_digest(), key] + [f"{s.dtype.str} {s.shape}"
+                                                              for s in spec]).encode()).hexdigest()
+    path = folder() / f"{name}.jaxexport"
+    exp = _read(path)
+    if exp is None:
+        exp = jax.export.export(jax.jit(flat))(*spec)
+        _write(path, exp.serialize())
+    return exp
 
 
 def _read(path: Path):

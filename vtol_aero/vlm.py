@@ -16,10 +16,14 @@ within one component and two strip widths between components (:func:`build_vorte
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .exported import call_kept
 from .lattice import LatticeGeometry
 
 __all__ = [
@@ -182,10 +186,17 @@ COMPONENT_CORE_WIDTHS = 2.0
 def build_vortex_lattice(geom: LatticeGeometry, core: float | None = None) -> VortexLattice:
     """Assemble and factorise the influence matrix once for a lattice geometry, and keep its
     inverse for the evaluations that follow (see :func:`assemble_vortex_lattice`)."""
-    arrays = {k: getattr(geom, k) for k in _ARRAY_FIELDS}
-    # compiled once per panel count (run eagerly, its many small operations cost more)
-    return _assemble_compiled(arrays, geom.strip, geom.component, geom.n_strips, core=core,
-                              inverse=True)
+    arrays = {k: np.asarray(getattr(geom, k)) for k in _ARRAY_FIELDS}
+    if arrays["strip_chord"].shape[0] != geom.n_strips:  # _assemble_parts reads it off the shape
+        raise ValueError(f"lattice geometry: {arrays['strip_chord'].shape[0]} strip chords for "
+                         f"{geom.n_strips} strips; expected one a strip (a LatticeGeometry bug).")
+    # compiled once per panel count (run eagerly, its many small operations cost more), and its
+    # traced program kept between runs where vtol_aero.exported is on (its trace and lowering
+    # were about 0.45 s of a low-fidelity model's 0.73 s construction, with the program cached)
+    parts = call_kept(_assemble_parts, f"vtol_aero.vlm lattice {geom.n_strips} {core is None}",
+                      arrays, np.asarray(geom.strip), np.asarray(geom.component),
+                      *(() if core is None else (np.asarray(core, dtype=float),)))
+    return VortexLattice(**dict(zip(_LATTICE_FIELDS, parts)), n_strips=int(geom.n_strips))
 
 
 # the array fields of LatticeGeometry that assemble_vortex_lattice reads
@@ -250,7 +261,15 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
     )
 
 
-_assemble_compiled = jax.jit(assemble_vortex_lattice, static_argnames=("n_strips", "inverse"))
+# a fixed lattice's fields as a tuple (what a kept traced program returns; n_strips is static)
+_LATTICE_FIELDS = tuple(f.name for f in dataclasses.fields(VortexLattice) if f.name != "n_strips")
+
+
+@jax.jit
+def _assemble_parts(arrays, strip, component, core=None):
+    n_strips = arrays["strip_chord"].shape[0]  # a static shape (geom.n_strips: the strip count)
+    vl = assemble_vortex_lattice(arrays, strip, component, n_strips, core=core, inverse=True)
+    return tuple(getattr(vl, k) for k in _LATTICE_FIELDS)
 
 
 def rotated_normals(vl: VortexLattice, theta):
