@@ -141,3 +141,23 @@ def test_call_kept_loads_without_a_trace_and_a_kept_lattice_is_the_assembled_one
         for a, b in zip(jax.tree.leaves(vl), jax.tree.leaves(direct), strict=True):
             assert np.asarray(a).dtype == np.asarray(b).dtype
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_function_jax_export_cannot_keep_runs_as_before_and_writes_nothing(kept):
+    # a host callback: jax.export refuses it (today at export, or at serialisation)
+    def f(x, p):
+        doubled = jax.pure_callback(lambda a: np.asarray(a) * 2.0,
+                                    jax.ShapeDtypeStruct(x.shape, x.dtype), x,
+                                    vmap_method="sequential")
+        return doubled + p["a"]
+
+    jitted = jax.jit(jax.vmap(f, in_axes=(0, None)))
+    y = exported.Persisted(jitted, "callback")(X, P)
+    np.testing.assert_array_equal(np.asarray(y), 2.0 * X + P["a"])
+    assert not list(kept.glob("*.jaxexport"))
+    parts = exported.call_kept(jax.jit(lambda d: (d["m"] * 3.0, jax.pure_callback(
+        lambda a: np.asarray(a) + 1.0, jax.ShapeDtypeStruct((2,), jnp.float64), d["m"]))),
+        "callback 2", {"m": np.array([1.0, 2.0])})
+    np.testing.assert_array_equal(np.asarray(parts[0]), [3.0, 6.0])
+    np.testing.assert_array_equal(np.asarray(parts[1]), [2.0, 3.0])
+    assert not list(kept.glob("*.jaxexport"))

@@ -159,7 +159,10 @@ class Persisted:
         def flat(x, *leaves):
             return jitted(x, jax.tree.unflatten(tree, leaves))
 
-        call = _exported(flat, f"{self.key}\n{tree}", [x, *leaves]).call
+        exp = _exported(flat, f"{self.key}\n{tree}", [x, *leaves])
+        if exp is None:
+            return self.jitted
+        call = exp.call
         return jax.jit(lambda x, p: call(x, *jax.tree.leaves(p)))
 
 
@@ -183,21 +186,34 @@ def call_kept(jitted, key: str, *args):
                 def flat(*leaves):
                     return jitted(*jax.tree.unflatten(tree, leaves))
 
-                fn = _KEPT[sig] = jax.jit(_exported(flat, f"{key}\n{tree}", leaves).call)
+                exp = _exported(flat, f"{key}\n{tree}", leaves)
+                fn = _KEPT[sig] = (jax.jit(exp.call) if exp is not None else
+                                   (lambda *leaves: jitted(*jax.tree.unflatten(tree, leaves))))
     return fn(*leaves)
 
 
 def _exported(flat, key: str, args):
     """The exported program of ``flat(*args)`` (arrays): read from the folder, or traced and
-    saved there."""
+    saved there; None where the folder is off or the function cannot be exported (then it runs
+    as a plain jitted function: keeping a trace is an optimisation, never a requirement)."""
+    where = folder()
+    if where is None:
+        return None
     spec = [jax.ShapeDtypeStruct(np.shape(a), np.result_type(a)) for a in args]
     name = hashlib.sha256("\n".join([_code_digest(), key] + [f"{s.dtype.str} {s.shape}"
                                                               for s in spec]).encode()).hexdigest()
-    path = folder() / f"{name}.jaxexport"
+    path = where / f"{name}.jaxexport"
     exp = _read(path)
     if exp is None:
-        exp = jax.export.export(jax.jit(flat))(*spec)
-        _write(path, exp.serialize())
+        try:
+            exp = jax.export.export(jax.jit(flat))(*spec)
+        except Exception:  # noqa: BLE001  (something jax.export does not support: no kept trace)
+            return None
+        try:
+            payload = exp.serialize()
+        except Exception:  # noqa: BLE001  (no flatbuffers, an unserialisable program: this run
+            return exp  # uses it, nothing is written)
+        _write(path, payload)
     return exp
 
 
