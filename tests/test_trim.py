@@ -124,6 +124,14 @@ def test_bridge_is_float64_and_refuses_float32_outputs():
     assert f(1.0).full().dtype == np.float64 and float(f(1.0)) - 1.0 == pytest.approx(1e-12)
     with pytest.raises(TypeError, match="float64"):
         jax_function(lambda x: x.astype(jnp.float32), 2)
+    # with the output count stated (no probe trace), the first evaluation checks the same
+    with pytest.raises(TypeError, match="float64"):
+        jax_function(lambda x: x.astype(jnp.float32), 2, n_out=2)
+    with pytest.raises(ValueError, match="n_out=3"):
+        jax_function(lambda x: 2.0 * x, 2, n_out=3)
+    g = jax_function(lambda x: jnp.stack([x[0] * x[1], x[0] - x[1]]), 2, n_out=2)
+    np.testing.assert_allclose(np.asarray(g([3.0, 2.0]).full()).ravel(), [6.0, 1.0], rtol=0,
+                               atol=0)
 
 
 def test_batched_callback_is_block_diagonal_and_matches_single():

@@ -79,6 +79,7 @@ class ParamBox:
 
 
 _JITTED: dict = {}  # id(f) -> (f, jitted value, Jacobian and Hessian kernels): see _jitted
+_VALUE_KERNELS: dict = {}  # id(a caller's value kernel) -> (it, its Persisted wrapper)
 
 
 def _jitted(f, fp, m: int, n: int, value_kernel, persist: str | None = None):
@@ -108,11 +109,11 @@ def _jitted(f, fp, m: int, n: int, value_kernel, persist: str | None = None):
     if value_kernel is not None:
         value = value_kernel
         if persist:  # the caller's kernel, wrapped once (its programs are kept per shape)
-            held = _JITTED.get(id(value_kernel))
+            held = _VALUE_KERNELS.get(id(value_kernel))
             if held is None:
                 held = (value_kernel, Persisted(value_kernel, f"{persist}\nvalue"))
                 with _LOCK:
-                    _JITTED[id(value_kernel)] = held
+                    _VALUE_KERNELS[id(value_kernel)] = held
             value = held[1]
     return value, jac, hes
 
