@@ -20,7 +20,9 @@ Targets (issue 13, 2-core CPU): optimal for 10 of 10 seeds and for the low-fidel
 ``transition`` (initial guess and the first build of the node function included; the model's
 own compilation is not, it is done once before). Where the time goes: ``model s`` is spent in
 the model's callbacks (value and Jacobian evaluations, ``J evals`` of them), ``ipopt s`` in IPOPT
-and CasADi's own evaluation of the NLP, ``guess s`` in the initial guess's trims.
+and CasADi's own evaluation of the NLP, ``guess s`` in the initial guess's trims, ``build s`` in
+the node function's first build (its trace, or its kept traced program, and its compiled program
+read from the cache: see vtol_aero/exported.py).
 
 Compiled programs are kept in the CLI's persistent compilation cache (``--no-cache``: none), as
 ``vtol-aero transition`` keeps them; ``JAX_COMPILATION_CACHE_DIR`` set to a new folder measures a
@@ -96,6 +98,7 @@ def main():
     rows = []
     print(f"{'model':22s} {'nodes':>5s} {'status':>8s} {'iter':>5s} {'wall s':>7s} "
           f"{'solve s':>7s} {'model s':>7s} {'J evals':>7s} {'ipopt s':>7s} {'guess s':>7s} "
+          f"{'build s':>7s} "
           f"{'kJ':>6s} {'T s':>6s} {'defect':>8s}  stages", flush=True)
     for name, model in models:
         model.outputs_at(np.array([20.0, 2.0, 6000, 6000, 20, 20, 0, 3000]))  # compile once
@@ -116,6 +119,7 @@ def main():
                   f"{r.solve_time_s:7.1f} {tm.get('model_s', np.nan):7.1f} "
                   f"{tm.get('model_evaluations', {}).get('jacobian', -1):7d} "
                   f"{tm.get('ipopt_and_casadi_s', np.nan):7.1f} {tm.get('guess_s', np.nan):7.1f} "
+                  f"{tm.get('build_s', np.nan):7.2f} "
                   f"{r.energy_J / 1e3:6.1f} {r.duration_s:6.1f} {r.defects:8.1e}  "
                   + " > ".join(f"{d['stage']} {d['nodes']} {d['status']} {d['iterations']}"
                                for d in r.extra.get("stages", [])), flush=True)
