@@ -21,7 +21,7 @@ Off unless :func:`enable` names a folder (``compile_cache`` does, in the compila
 folder), so importing the library writes nothing to disk. The folder is also set in the
 environment (``VTOL_AERO_TRACES``), where worker processes (corridors, sweeps) find it. Writes
 go to a temporary name and are renamed into place, so two processes writing the same entry leave
-one whole file; beyond :data:`MAX_BYTES` the oldest entries are removed.
+one whole file; beyond :data:`MAX_BYTES` the least recently used entries are removed.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import functools
 import hashlib
 import os
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -39,8 +40,8 @@ import numpy as np
 __all__ = ["enable", "folder", "Persisted", "call_kept", "digest", "MAX_BYTES"]
 
 MAGIC = b"vtol-aero jax.export 1\n"
-# the folder's size limit; the least recently written entries are removed beyond it (an entry of
-# a model with the default aircraft's lattice is about 2.2 MB: the lattice's response matrix)
+# the folder's size limit; the least recently used entries are removed beyond it (an entry of a
+# model with the default aircraft's lattice is about 2.2 MB: the lattice's response matrix)
 MAX_BYTES = 1024**3
 ENV = "VTOL_AERO_TRACES"
 _STATE = {"folder": Path(os.environ[ENV]) if os.environ.get(ENV) else None}
@@ -187,8 +188,7 @@ def call_kept(jitted, key: str, *args):
                     return jitted(*jax.tree.unflatten(tree, leaves))
 
                 exp = _exported(flat, f"{key}\n{tree}", leaves)
-                fn = _KEPT[sig] = (jax.jit(exp.call) if exp is not None else
-                                   (lambda *leaves: jitted(*jax.tree.unflatten(tree, leaves))))
+                fn = _KEPT[sig] = jax.jit(exp.call) if exp is not None else flat
     return fn(*leaves)
 
 
@@ -229,14 +229,20 @@ def _read(path: Path):
     if hashlib.sha256(raw[head:]).hexdigest().encode() != raw[len(MAGIC):head - 1]:
         return None
     try:
-        return jax.export.deserialize(bytearray(raw[head:]))
+        exp = jax.export.deserialize(bytearray(raw[head:]))
     except Exception:  # noqa: BLE001  (any failure to read it back: trace again)
         return None
+    try:  # used now: its access time (its write time stays) orders the size limit's removals
+        os.utime(path, ns=(time.time_ns(), path.stat().st_mtime_ns))
+    except OSError:
+        pass
+    return exp
 
 
 def _write(path: Path, payload: bytes) -> None:
-    """``payload`` saved as ``path`` (temporary name, then renamed); the oldest entries beyond
-    :data:`MAX_BYTES` removed. A folder that cannot be written to is left alone."""
+    """``payload`` saved as ``path`` (temporary name, then renamed); beyond :data:`MAX_BYTES`, the
+    entries least recently used (read or written: their access time) removed. A folder that
+    cannot be written to is left alone."""
     body = MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
@@ -244,7 +250,7 @@ def _write(path: Path, payload: bytes) -> None:
         os.replace(tmp, path)
         entries = [(q.stat(), q) for q in path.parent.glob("*.jaxexport")]
         total = sum(st.st_size for st, _ in entries)
-        for st, old in sorted(entries, key=lambda e: e[0].st_mtime):
+        for st, old in sorted(entries, key=lambda e: e[0].st_atime):
             if total <= MAX_BYTES:
                 break
             if old != path:
