@@ -6,8 +6,9 @@ reference model drawn with a seed the project never used for anything else (issu
     python benchmarks/bench_fresh_test.py --test fresh.csv      # a test set made beforehand
 
 Prints the RMSE per output (coefficients on q_ref, power in W), the mean over the training seeds,
-for the bare low-fidelity model, the ANN, PIML-B and PIML-A, and marks the best per output; then
-the spread of each over the seeds. The test rows are never seen in training or in any
+for the bare low-fidelity model, the ANN, PIML-B and PIML-A (and, asked for, the Gaussian-process
+discrepancy ``lowfi-gp``, which has no seed: one fit), and marks the best per output; then the
+spread of each over the seeds. The test rows are never seen in training or in any
 selection.
 """
 
@@ -48,7 +49,7 @@ def main():
     spread = {}
     for kind in args.kinds.split(","):
         runs = []
-        for seed in range(args.seeds):
+        for seed in range(args.seeds if kind != "lowfi-gp" else 1):  # a GP has no seed
             sur, hist = train(SurrogateConfig(kind=kind, outputs=outputs), x, y,
                               tc=TrainConfig(seed=seed), progress=False)
             runs.append(rmse(sur, xt, yt))

@@ -161,7 +161,10 @@ class TrimModel:
         """A trained surrogate, trusted in ``box`` (its training data's ranges)."""
         phys = sur.physics()
         ac = aircraft or (phys.aircraft if phys is not None else load_aircraft("default"))
-        return TrimModel(name or sur.kind, sur, tuple(sur.output_names), dict(box), ac)
+        model = TrimModel(name or sur.kind, sur, tuple(sur.output_names), dict(box), ac)
+        if hasattr(sur, "predictive_std"):  # a Gaussian process: its posterior spread
+            model.spread = jax.jit(jax.vmap(sur.predictive_std))
+        return model
 
     @staticmethod
     def load(folder, aircraft=None) -> TrimModel:

@@ -74,7 +74,9 @@ EPILOG_TRAIN = """examples:
   vtol-aero train --model piml-a --data paper --out models/piml-a
   vtol-aero train --model ann --data my_cfd.csv --out models/ann --steps 5000 --seed 3
   vtol-aero train --model piml-b --data paper --out models/piml-b --ensemble 3
-('paper' and 'trim' name the bundled synthetic datasets)
+  vtol-aero train --model lowfi-gp --data trim --out models/lowfi-gp
+('paper' and 'trim' name the bundled synthetic datasets; lowfi-gp: the physics plus a
+ Gaussian-process discrepancy per output, no network, no seed: docs/surrogates.md)
 """
 
 EPILOG_EVALUATE_MODEL = """examples:
@@ -963,7 +965,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train a surrogate on a dataset", epilog=EPILOG_TRAIN,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", required=True, choices=["piml-a", "piml-b", "ann", "lowfi"])
+    p.add_argument("--model", required=True,
+                   choices=["piml-a", "piml-b", "ann", "lowfi", "lowfi-gp"])
     p.add_argument("--data", required=True, help="dataset CSV, or 'paper' / 'trim'")
     p.add_argument("--out", required=True, help="folder to write the model to")
     p.add_argument("--aircraft", default="default", help="aircraft TOML of the physics")

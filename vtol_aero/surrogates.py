@@ -16,6 +16,9 @@ and parameters: ``jax.jit``, ``jax.vmap`` and ``jax.jacfwd`` apply.
   its outputs (paper: 6 hidden layers of 200).
 * ``PimlB``: the propeller solver stays; a network corrects its induced velocities before the
   airframe stage; no output correction.
+* ``LowFiGP``: the physics core plus a Gaussian-process discrepancy per output, fitted to the
+  training rows by maximum marginal likelihood (Kennedy and O'Hagan 2001; ``vtol_aero.gp``);
+  no network.
 
 Networks see inputs normalised with the training data's mean and spread; their outputs are
 scaled so that an untrained (zero) output means "no change" and one unit is one training-data
@@ -35,10 +38,10 @@ from .bemt import blade_element_loads
 from .model import COEFFICIENTS, LowFidelityModel, OperatingPoint, RotorState
 from .paper import OUTPUTS, PAPER_INPUTS, paper_indices, paper_operating_point
 
-__all__ = ["SurrogateConfig", "Surrogate", "LowFiSurrogate", "ANN", "PimlA", "PimlB", "build",
-           "KINDS", "Normaliser"]
+__all__ = ["SurrogateConfig", "Surrogate", "LowFiSurrogate", "ANN", "PimlA", "PimlB", "LowFiGP",
+           "build", "KINDS", "Normaliser"]
 
-KINDS = ("lowfi", "ann", "piml-a", "piml-b")
+KINDS = ("lowfi", "ann", "piml-a", "piml-b", "lowfi-gp")
 ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu, "gelu": jax.nn.gelu,
                "softplus": jax.nn.softplus, "silu": jax.nn.silu}
 # (width, depth) of the main network by kind; PIML-A's chosen by cross-validation (see above)
@@ -371,6 +374,48 @@ def propeller_stats(model: LowFidelityModel, x):
     return v
 
 
+class LowFiGP(_Physics):
+    """The low-fidelity model plus, per output, the posterior mean of a Gaussian process fitted
+    to the training rows' residuals (data minus physics). ``t_norm`` normalises the residuals;
+    ``centres`` are the training rows' normalised inputs. See :mod:`vtol_aero.gp`."""
+
+    centres: jax.Array  # (n, 8)
+    inv_length: jax.Array  # (k, 8) one over each input's length
+    signal2: jax.Array  # (k,) signal variance (normalised residual units)
+    mean: jax.Array  # (k,) the process's constant mean
+    weights: jax.Array  # (n, k) K^-1 (z - mean) per output
+    k_inv: jax.Array  # (k, n, n) for the posterior variance
+    gate: tuple = eqx.field(static=True, default=())  # per output: 1 learned, 0 physics
+
+    def _kv(self, x):
+        d = (self.x_norm(x) - self.centres)[None] * self.inv_length[:, None, :]  # (k, n, 8)
+        return self.signal2[:, None] * jnp.exp(-0.5 * jnp.sum(d * d, axis=-1))  # (k, n)
+
+    def _g(self):
+        return jnp.asarray(self.gate if self.gate else (1.0,) * len(self.output_names))
+
+    def discrepancy(self, x):
+        """The learned part alone, in output units (zero where the gate keeps the physics)."""
+        z = self.mean + jnp.sum(self._kv(x) * self.weights.T, axis=1)
+        return self._g() * self.t_norm.inverse(z)
+
+    def __call__(self, x):
+        return self.lowfi_outputs(x) + self.discrepancy(x)
+
+    def predictive_std(self, x):
+        """Posterior standard deviation of the discrepancy at x, in output units (NaN for an
+        output that comes from the physics alone: the process says nothing about its error)."""
+        kv = self._kv(x)
+        var = self.signal2 - jnp.einsum("kn,knm,km->k", kv, self.k_inv, kv)
+        sd = self.t_norm.std * jnp.sqrt(jnp.maximum(var, 0.0))
+        return jnp.where(self._g() > 0, sd, jnp.nan)
+
+    def trainable(self):
+        f = jax.tree.map(lambda _: False, self)
+        return eqx.tree_at(lambda m: (m.centres, m.inv_length, m.signal2, m.mean, m.weights,
+                                      m.k_inv), f, replace=(True,) * 6)
+
+
 def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | None = None,
           key=None, induced_spread=None, skeleton: bool = False) -> Surrogate:
     """An untrained surrogate with normalisation fitted to the training data (x (m, 8), y (m, k)).
@@ -390,6 +435,11 @@ def build(config: SurrogateConfig, x_train, y_train, model: LowFidelityModel | N
         return LowFiSurrogate(xn, yn, cfg, model)
     if cfg.kind == "ann":
         return ANN(xn, yn, cfg, _mlp(8, n_out, cfg.width, cfg.depth, cfg.activation, k1))
+    if cfg.kind == "lowfi-gp":  # zeros: no discrepancy until vtol_aero.gp fits one
+        n = x_train.shape[0]
+        return LowFiGP(xn, yn, cfg, model, Normaliser(jnp.zeros(n_out), jnp.ones(n_out)),
+                       np.zeros((n, 8)), np.zeros((n_out, 8)), np.zeros(n_out),
+                       np.zeros(n_out), np.zeros((n, n_out)), np.zeros((n_out, n, n)))
     if induced_spread is None:
         induced_spread = propeller_stats(model, x_train).std(axis=0)
     spread = np.maximum(np.asarray(induced_spread, dtype=float), 0.5)  # m/s

@@ -32,10 +32,11 @@ import optax
 from .aircraft import load_aircraft
 from .data import DataError, Dataset, ModelFileError
 from .files import check_outputs, staged
-from .model import LowFidelityModel, require_float64
+from .model import InputError, LowFidelityModel, require_float64
 from .paper import PAPER_INPUTS, paper_operating_point
 from .surrogates import (
     KINDS,
+    LowFiGP,
     Normaliser,
     PimlA,
     PimlB,
@@ -59,7 +60,10 @@ PHYSICS_FORMAT = 3
 # param.calibration), so a reader that predates it refuses the file instead of predicting
 # without it; files of versions 2 and 3 load with no recalibration, as they were trained
 CALIBRATION_FORMAT = 4
-READABLE_FORMATS = (MODEL_FORMAT, PHYSICS_FORMAT, CALIBRATION_FORMAT)
+# 5: a lowfi-gp (a Gaussian-process discrepancy of the physics), which a reader that predates the
+# kind refuses by its format instead of by an unknown kind
+GP_FORMAT = 5
+READABLE_FORMATS = (MODEL_FORMAT, PHYSICS_FORMAT, CALIBRATION_FORMAT, GP_FORMAT)
 DEFAULT_PHYSICS = {"inplane_force": False, "n_stations": 16}
 # AdamW weight decay by kind, chosen by 3-fold cross-validation on the bundled trim data's
 # training rows (ANN: 150 x 4 at 1e-4 / 1e-2 / 0.1 / 1 / 3 / 10 gave held-out losses 0.211 /
@@ -248,6 +252,8 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
     if x.ndim != 2 or x.shape[1] != 8 or y.shape != (x.shape[0], len(cfg.outputs)):
         raise ValueError(f"train: x has shape {x.shape} and y {y.shape}; expected (m, 8) and "
                          f"(m, {len(cfg.outputs)}) for outputs {list(cfg.outputs)}.")
+    if cfg.kind == "lowfi-gp":
+        return _train_gp(cfg, x, y, model, tc, progress)
     rng = np.random.default_rng(tc.seed)
     m = x.shape[0]
     n_stop = max(1, int(round(tc.early_stop_fraction * m))) if m >= 8 else 0
@@ -328,6 +334,49 @@ def train(config: SurrogateConfig | str, x, y, model: LowFidelityModel | None = 
         if gate:
             sur = dataclasses.replace(sur, gate=gate)
             hist.gate = list(gate)
+    hist.time_s = time.perf_counter() - t0
+    return sur, hist
+
+
+def _train_gp(cfg: SurrogateConfig, x, y, model, tc: TrainConfig, progress: bool):
+    """A ``lowfi-gp`` on every training row (:mod:`vtol_aero.gp`): the hyperparameters by
+    maximum marginal likelihood; the physics gate and the history's losses from the
+    leave-one-out errors, all in the outputs' normalised units. ``tc``'s network settings do
+    not apply; its ``physics_gate`` does."""
+    from .gp import fit_gp
+
+    t0 = time.perf_counter()
+    hist = History(config=asdict(tc))
+    sur = build(cfg, x, y, model=model)
+    xj = jnp.asarray(x)
+    phys = np.asarray(jax.jit(jax.vmap(sur.lowfi_outputs))(xj))
+    r = y - phys
+    tn = Normaliser.fit(r)
+    mean, std = np.asarray(tn.mean), np.asarray(tn.std)
+    u = np.asarray(jax.vmap(sur.x_norm)(xj))
+    fit = fit_gp(u, (r - mean) / std, cfg.outputs, progress)
+    ys = np.asarray(sur.y_norm.std)
+    e_loo = np.mean((fit["loo"] * std / ys) ** 2, axis=0)  # left-out rows, normalised
+    e_phys = np.mean((r / ys) ** 2, axis=0)
+    gate = tuple(1.0 if a <= b else 0.0 for a, b in zip(e_loo, e_phys)) if tc.physics_gate \
+        else ()
+    sur = eqx.tree_at(lambda m: (m.t_norm, m.centres, m.inv_length, m.signal2, m.mean,
+                                 m.weights, m.k_inv), sur,
+                      (tn, jnp.asarray(u), *(jnp.asarray(fit[k]) for k in (
+                          "inv_length", "signal2", "mean", "weights", "k_inv"))))
+    sur = dataclasses.replace(sur, gate=gate)
+    fitted = (np.asarray(jax.jit(jax.vmap(sur))(xj)) - y) / ys
+    kept = np.asarray(gate) if gate else np.ones(len(cfg.outputs))
+    # "held-out" is the leave-one-out error of the outputs the process gives (the physics'
+    # own error where the gate keeps the physics), "training" the fitted rows' error
+    hist.best_stop_loss = float(np.mean(np.where(kept > 0, e_loo, e_phys)))
+    hist.train_loss_at_best = float(np.mean(fitted**2))
+    hist.gate = list(gate)
+    hist.gate_evidence = {o: {"learned_mse": float(a), "physics_mse": float(b),
+                              "learned_is": "leave-one-out"}
+                          for o, a, b in zip(cfg.outputs, e_loo, e_phys)}
+    hist.cv = {"gp": fit["record"]}
+    hist.stopped = "maximum marginal likelihood per output"
     hist.time_s = time.perf_counter() - t0
     return sur, hist
 
@@ -479,6 +528,8 @@ def physics_options(model: LowFidelityModel | None) -> dict:
 
 def _format_version(sur: Surrogate, options: dict) -> int:
     """The oldest format that describes ``sur`` fully (older readers can then still load it)."""
+    if isinstance(sur, LowFiGP):
+        return GP_FORMAT
     cal = getattr(sur, "calibration", None)
     if cal is not None and np.any(np.asarray(cal) != 0.0):
         return CALIBRATION_FORMAT
@@ -560,6 +611,12 @@ def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
     cfg = (SurrogateConfig(kind=config, outputs=tuple(dataset.output_names))
            if isinstance(config, str) else config)
     tc = tc or TrainConfig()
+    if cfg.kind == "lowfi-gp" and (ensemble > 1 or cv):
+        raise InputError(f"lowfi-gp with ensemble = {ensemble} and cv = {cv}: a Gaussian "
+                         "process has no seed and chooses its own settings (by marginal "
+                         "likelihood), so members would be identical and there is nothing to "
+                         "cross-validate; its spread is its posterior standard deviation. Fix: "
+                         "train it with ensemble = 1 and no cv.")
     tr = dataset.training_rows()
     if len(tr) < 4:
         raise DataError(f"{dataset.source}: only {len(tr)} usable training rows; expected at "
@@ -589,7 +646,8 @@ def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
                        "trusted_box": box, "seed": seed,
                        **({"command": command} if command else {})})
         if say:
-            say(f"trained {cfg.kind}, seed {seed}, {hist.stopped}, {hist.time_s:.0f} s")
+            seeded = "" if cfg.kind == "lowfi-gp" else f", seed {seed}"  # a GP draws nothing
+            say(f"trained {cfg.kind}{seeded}, {hist.stopped}, {hist.time_s:.0f} s")
     return Trained(members, hists, extras, model.aircraft)
 
 
@@ -706,8 +764,11 @@ def load_model(folder: str | Path, aircraft=None) -> Surrogate:
         raise ModelFileError(f"{w_p}: unreadable ({type(exc).__name__}: {exc}). Fix: "
                              "retrain.") from None
     n_out = len(cfg.outputs)
-    dummy_x = np.zeros((2, 8))
-    dummy_y = np.zeros((2, n_out))
+    # a lowfi-gp's arrays have a row per training row: its skeleton takes the saved count
+    rows = flat["param.centres"].shape[0] if (
+        cfg.kind == "lowfi-gp" and np.ndim(flat.get("param.centres")) == 2) else 2
+    dummy_x = np.zeros((rows, 8))
+    dummy_y = np.zeros((rows, n_out))
     options = {**DEFAULT_PHYSICS, **(meta.get("physics") or {})}
     if (set(options) != set(DEFAULT_PHYSICS) or not isinstance(options["inplane_force"], bool)
             or not isinstance(options["n_stations"], int) or options["n_stations"] < 2):
