@@ -1,5 +1,7 @@
 """Issue 12's targets: refine default PIML-A until its trims hold on the reference model.
 
+    python benchmarks/bench_refine.py --kind lowfi-gp        # the same for another surrogate
+
     python benchmarks/bench_refine.py                        # trim data (budget 40), paper (60)
     python benchmarks/bench_refine.py --data trim --seeds 3
     python benchmarks/bench_refine.py --truth                # + the reference's own trims
@@ -157,7 +159,7 @@ def schedule_check(model, oracle, v_final, nodes=40):
     return sched.status, worst, perr, len(ok)
 
 
-def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None):
+def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="piml-a"):
     """Train, verify, refine and verify again one (dataset, seed, budget), then the Latin-
     hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line.
     With ``v_transition``, refine the transition to that speed too, and check a schedule node by
@@ -169,10 +171,10 @@ def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None):
     ds = load_dataset(name)
     tr = ds.part("train")
     t0 = time.perf_counter()
-    sur, _ = train(SurrogateConfig(kind="piml-a", outputs=ds.output_names), tr.inputs,
+    sur, _ = train(SurrogateConfig(kind=kind, outputs=ds.output_names), tr.inputs,
                    tr.columns(ds.output_names), tc=TrainConfig(seed=seed), progress=False)
     t_train = time.perf_counter() - t0
-    model = trim.TrimModel.from_surrogate(sur, ds.bounds, name="piml-a")
+    model = trim.TrimModel.from_surrogate(sur, ds.bounds, name=kind)
     before = verify_trims(model, [trim.solve_trim(model, v) for v in speeds], oracle, tol, ptol)
     t0 = time.perf_counter()
     res = refine(model, oracle, speeds, dataset=ds, budget=budget, tol=tol, power_tol=ptol,
@@ -206,6 +208,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="trim,paper")
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--kind", default="piml-a", help="the surrogate refined (default PIML-A; "
+                    "lowfi-gp has no seed: one case per dataset)")
     ap.add_argument("--speeds", default="0,5,10,15,20,25,30,35,40,45")
     ap.add_argument("--budget", type=int, default=None, help="override the per-dataset budget")
     ap.add_argument("--around", type=int, default=0)
@@ -224,16 +228,17 @@ def main():
     lhs_sizes = [int(v) for v in args.lhs.split(",") if v.strip()]
     if args.one:
         return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes,
-                   args.transition)
+                   args.transition, args.kind)
     tol, ptol = 0.01, 0.03
     rows, tables, finals, lhs_rows = [], [], [], []
     for name in args.data.split(","):
         budget = args.budget or BUDGET.get(name, 40)
-        for seed in range(args.seeds):
+        for seed in range(args.seeds if args.kind != "lowfi-gp" else 1):
             # one process per case: every refine round compiles its corrected model (about
             # 1000 memory maps for PIML-A), and a process has at most vm.max_map_count (65530)
             cmd = [sys.executable, __file__, "--one", f"{name},{seed},{budget}", "--speeds",
-                   args.speeds, "--around", str(args.around), "--lhs", args.lhs] + (
+                   args.speeds, "--around", str(args.around), "--lhs", args.lhs,
+                   "--kind", args.kind] + (
                        ["--no-explore"] if args.no_explore else []) + (
                        ["--transition", str(args.transition)] if args.transition else [])
             out = subprocess.run(cmd, capture_output=True, text=True)

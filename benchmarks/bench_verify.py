@@ -10,6 +10,12 @@ reference model (``vtol_aero.oracle.ReferenceOracle``) and prints, per model and
 trims hold within the tolerance (2 % of W for forces, 2 % of W c for the pitching moment, power
 within 5 %), the worst residual, the worst power error, the training time and the held-out /
 training loss ratio at the selected step. The per-speed table follows.
+
+``--at-truth`` also evaluates each model at the reference model's own least-power trims (the
+reference trimmed through the CasADi bridge, cached by ``bench_refine.reference_trims``) and
+prints the model's residuals of the trim equations there, as fractions of W (and W c), and its
+power error: how far the model is from the truth where the truth's optimum lies, whatever the
+optimiser does with it.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ def main():
     ap.add_argument("--anchors", type=int, default=None)
     ap.add_argument("--no-gate", action="store_true")
     ap.add_argument("--table", action="store_true", help="print every point")
+    ap.add_argument("--at-truth", action="store_true",
+                    help="the models' residuals at the reference model's own trims")
     args = ap.parse_args()
     ds = load_dataset(args.data)
     tr = ds.part("train")
@@ -57,7 +65,12 @@ def main():
           f"width {args.width or 'default'}, depth {args.depth or 'default'}")
     print(f"{'model':8s} {'seed':>4s} {'hold':>6s} {'worst res':>10s} {'worst P err':>11s} "
           f"{'median res':>10s} {'train s':>8s} {'ratio':>6s}  gate")
-    tables = []
+    tables, truth = [], []
+    cache = None
+    if args.at_truth:
+        from bench_refine import reference_trims
+
+        cache = reference_trims(speeds)
     for kind in args.kinds.split(","):
         for seed in range(args.seeds if kind != "lowfi" else 1):
             t0 = time.perf_counter()
@@ -83,8 +96,36 @@ def main():
                   f"{max(perr, default=np.nan):11.3f} {np.median(res) if res else np.nan:10.3f} "
                   f"{t_train:8.1f} {ratio:6.2f}  {gate}", flush=True)
             tables.append(f"{kind} seed {seed}\n" + ver.table())
+            if cache is not None:
+                truth.append((f"{kind} {seed}" if kind != "lowfi" else kind,
+                              at_truth(model, cache, speeds)))
     if args.table:
         print("\n" + "\n\n".join(tables))
+    if truth:
+        print("\nat the reference model's own least-power trims: the model's residuals of the "
+              "trim equations (fractions of W; pitch of W c) and its power error")
+        print(f"{'model':12s} {'V m/s':>5s} {'lift':>7s} {'drag':>7s} {'pitch':>7s} {'P err':>7s}")
+        for name, rows in truth:
+            for v, r in rows:
+                print(f"{name:12s} {v:5g} {r[0]:+7.3f} {r[1]:+7.3f} {r[2]:+7.3f} {r[3]:+7.1%}")
+            worst = [max(map(abs, r[:3])) for _, r in rows]
+            print(f"{name:12s} worst {max(worst):.3f}, median {np.median(worst):.3f}")
+
+def at_truth(model, cache, speeds):
+    """(speed, (lift, drag, pitch, power error)) of ``model`` at each reference trim."""
+    from trim.trim_point import mass_properties, trim_residuals
+    from trim.verify import force_residuals
+
+    mp = mass_properties(model.aircraft)
+    out = []
+    for v in speeds:
+        c = cache[f"{v:g}"]
+        if c["status"] != "trimmed":
+            continue
+        o = model.outputs_at(np.array(c["inputs"]))
+        r = force_residuals(trim_residuals(model.aircraft, o, c["inputs"], 0.0, mp))
+        out.append((v, (r["lift"], r["drag"], r["pitch"], o["power"] / c["power_W"] - 1)))
+    return out
 
 
 if __name__ == "__main__":
