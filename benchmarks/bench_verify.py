@@ -72,7 +72,7 @@ def main():
 
         cache = reference_trims(speeds)
     for kind in args.kinds.split(","):
-        for seed in range(args.seeds if kind != "lowfi" else 1):
+        for seed in range(args.seeds if kind not in ("lowfi", "lowfi-gp") else 1):
             t0 = time.perf_counter()
             if kind == "lowfi":
                 model, ratio, gate = trim.TrimModel.lowfi(), float("nan"), ""

@@ -132,3 +132,12 @@ def test_a_lowfi_gp_ensemble_or_cross_validation_is_refused():
     for kw in ({"ensemble": 2}, {"cv": 3}):
         with pytest.raises(InputError, match="ensemble = 1 and no cv"):
             train_on_dataset("lowfi-gp", ds, TrainConfig(), **kw, progress=False)
+
+
+def test_a_lowfi_gp_of_more_rows_than_it_takes_is_refused_before_any_work():
+    from vtol_aero.gp import MAX_ROWS
+
+    n = MAX_ROWS + 1
+    with pytest.raises(InputError, match=f"{n} training rows; it takes at most {MAX_ROWS}"):
+        train(SurrogateConfig(kind="lowfi-gp", outputs=("CL", "CD", "Cm", "power")),
+              np.zeros((n, 8)), np.zeros((n, 4)), progress=False)

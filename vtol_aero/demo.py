@@ -6,7 +6,8 @@ dataset). The steps:
 
 1. ``view``: the geometry figure;
 2. ``train``: PIML-A, PIML-B and the pure ANN on the bundled trim dataset's train rows, each with
-   a step count and a time budget;
+   a step count and a time budget, and (full and quick modes) ``lowfi-gp``, the physics plus a
+   Gaussian-process discrepancy, in one fit;
 3. ``evaluate-model``: the paper-style comparison on the validation rows, the low-fidelity model
    alongside;
 4. ``trim``: hover, mid-transition and cruise, with the low-fidelity model and with PIML-A (the
@@ -45,11 +46,13 @@ BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
              "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
              "verify_speeds": "0,5,10,15,20,25,30,35,40,45", "refine_budget": 60,
-             "refine_rounds": 8, "verify_models": ("lowfi", "piml-a", "piml-b", "ann")},
+             "refine_rounds": 8, "gp": True,
+             "verify_models": ("lowfi", "piml-a", "piml-b", "ann", "lowfi-gp")},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
               "speeds": "0:45:5", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
               "verify_speeds": "0,15,35", "refine_budget": 12,
-              "refine_rounds": 4, "verify_models": ("lowfi", "piml-a", "piml-b", "ann")},
+              "refine_rounds": 4, "gp": True,
+              "verify_models": ("lowfi", "piml-a", "piml-b", "ann", "lowfi-gp")},
     "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
               "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
               "verify_speeds": "35", "refine_budget": 2, "refine_rounds": 1,
@@ -92,9 +95,13 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
                                                 ["--pretrain-steps", str(b["pretrain_steps"])]
                                                 if kind == "piml-a" and "pretrain_steps" in b
                                                 else [])))
-    steps.append(Step("comparison", ["evaluate-model", str(m / "piml-a"), str(m / "piml-b"),
-                                     str(m / "ann"), "--data", "trim", "-o",
-                                     str(out / "comparison"), "--quiet"]))
+    if b.get("gp"):  # one fit, no seed and no budget: about 20 s
+        steps.append(Step("train lowfi-gp", ["train", "--model", "lowfi-gp", "--data", "trim",
+                                             "--out", str(m / "lowfi-gp")]))
+    compared = ["piml-a", "piml-b", "ann"] + (["lowfi-gp"] if b.get("gp") else [])
+    steps.append(Step("comparison", ["evaluate-model", *(str(m / k) for k in compared),
+                                     "--data", "trim", "-o", str(out / "comparison"),
+                                     "--quiet"]))
     for name, model in (("lowfi", "lowfi"), ("piml-a", str(m / "piml-a"))):
         steps.append(Step(f"trim {name}", ["trim", "--model", model, "--speed", TRIM_SPEEDS,
                                            "--out", str(out / f"trim_{name}.csv")]))
@@ -404,7 +411,10 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "PIML-A, PIML-B and the pure ANN, each trained on the dataset's train rows "
          f"(PIML-A {b['piml-a'][0]} steps or {b['piml-a'][1]:g} s, PIML-B {b['piml-b'][0]} steps "
          f"or {b['piml-b'][1]:g} s, ANN {b['ann'][0]} steps or {b['ann'][1]:g} s, whichever "
-         "comes first), scored with the bare low-fidelity model alongside."),
+         "comes first)"
+         + (", and lowfi-gp, the physics plus a Gaussian-process discrepancy per output (one "
+            "fit by maximum marginal likelihood)" if b.get("gp") else "")
+         + ", scored with the bare low-fidelity model alongside."),
         ("Trim points", ("trim",), trims,
          "Least-power steady level flight at hover, mid-transition and cruise, solved by IPOPT "
          "with the model called through the CasADi bridge (JAX derivatives). Residuals are "

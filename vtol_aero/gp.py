@@ -26,7 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize
 
-__all__ = ["fit_gp", "kernel", "LOG_BOUNDS"]
+__all__ = ["fit_gp", "kernel", "LOG_BOUNDS", "MAX_ROWS"]
+
+# the fit holds (n, n, 8) distances and its gradient, and the model K^-1 per output (k, n, n):
+# at 2000 rows and 7 outputs about 0.25 GB each; beyond that a network is the better tool
+MAX_ROWS = 2000
 
 # bounds of the log hyperparameters: lengths (normalised inputs, whose spread is 1), signal and
 # noise (both in units of the residual's spread)

@@ -343,8 +343,13 @@ def _train_gp(cfg: SurrogateConfig, x, y, model, tc: TrainConfig, progress: bool
     maximum marginal likelihood; the physics gate and the history's losses from the
     leave-one-out errors, all in the outputs' normalised units. ``tc``'s network settings do
     not apply; its ``physics_gate`` does."""
-    from .gp import fit_gp
+    from .gp import MAX_ROWS, fit_gp
 
+    if x.shape[0] > MAX_ROWS:
+        raise InputError(f"lowfi-gp: {x.shape[0]} training rows; it takes at most {MAX_ROWS} "
+                         "(its fit and its file grow with the square of the rows: K^-1 per "
+                         "output). Fix: train PIML-A or the ANN on this many rows, or give "
+                         f"lowfi-gp a subset of at most {MAX_ROWS}.")
     t0 = time.perf_counter()
     hist = History(config=asdict(tc))
     sur = build(cfg, x, y, model=model)
