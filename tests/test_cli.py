@@ -83,6 +83,7 @@ def test_view_writes_a_png(tmp_path):
     (("evaluate", "--rpm", "hover=-5"), "negative"),
     (("evaluate", "--rpm", "hover"), "NAME=NUMBER"),
     (("evaluate", "nope.toml"), "no such file"),
+    (("corridor", "--verify", "reference", "--tol", "0"), "--tol 0: expected a fraction > 0"),
 ])
 def test_user_errors_are_one_line_without_traceback(args, words):
     r = run(*args)

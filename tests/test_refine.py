@@ -310,3 +310,54 @@ def test_refine_command_writes_files_every_command_reads_and_resumes(tmp_path, c
     assert resumed["oracle_rows"] == first["oracle_rows"]
     assert sum(r["reused"] for r in resumed["rounds"]) == first["oracle_rows"]
     assert sum(r["oracle_time_s"] for r in resumed["rounds"]) == 0.0
+
+
+def test_corridor_edge_cells_are_the_trimmed_cells_beside_a_closed_one():
+    from trim.verify import corridor_cells
+
+    class Grid:  # rows: tilts, columns: speeds
+        feasible = np.array([[0, 1, 1, 1],
+                             [0, 0, 1, 1],
+                             [1, 1, 1, 1]], dtype=bool)
+
+    # by hand: every trimmed cell with a closed neighbour along a row or a column
+    assert corridor_cells(Grid(), "edge") == [(0, 1), (1, 2), (2, 0), (2, 1)]
+    assert len(corridor_cells(Grid(), "all")) == 9
+    with pytest.raises(ValueError, match="'edge' or 'all'"):
+        corridor_cells(Grid(), "inner")
+
+
+def test_a_corridor_verified_on_the_oracle_checks_its_edge_cells_as_trims(aircraft):
+    # the toy model's corridor, its edge cells re-evaluated on the toy truth: each cell's residuals
+    # are the trim equations of the oracle's own outputs at the cell's state (computed here
+    # directly), and on an oracle that is the model itself every cell holds
+    from trim.trim_point import mass_properties, trim_residuals
+    from trim.verify import force_residuals, verify_corridor
+
+    model = base_model(aircraft)
+    corr = trim.corridor(model, [0.0, 15.0, 30.0, 45.0], [0.0, 30.0, 60.0, 90.0],
+                         hover_rotors=False, progress=False, workers=1)
+    assert 0 < corr.feasible.sum() < corr.feasible.size  # an edge to check
+    truth = ToyOracle()
+    ver = verify_corridor(model, corr, truth)
+    assert truth.calls == 1 and truth.rows == len(ver.points) > 0
+    f = jax.jit(jax.vmap(toy(**TRUTH)))
+    mp = mass_properties(aircraft)
+    for p in ver.points:
+        i = list(corr.tilts).index(p.inputs[4])
+        j = list(corr.speeds).index(p.inputs[0])
+        assert corr.feasible[i, j] and p.kind == "cell"
+        o = dict(zip(OUT, np.asarray(f(jnp.asarray(p.inputs[None])))[0]))
+        want = force_residuals(trim_residuals(aircraft, o, p.inputs, 0.0, mp))
+        for k in ("lift", "drag", "pitch"):
+            assert p.residuals[k] == pytest.approx(want[k], abs=1e-12)
+        assert p.power_pred_W == pytest.approx(corr.power_W[i, j])
+    assert not ver.holds  # the base model is wrong on the truth by several per cent
+
+    class Itself(ToyOracle):
+        def __init__(self):
+            super().__init__()
+            self.f = jax.jit(jax.vmap(toy(**BASE)))
+
+    same = verify_corridor(model, corr, Itself())
+    assert same.holds and max(p.worst for p in same.points) < 1e-4, same.table()

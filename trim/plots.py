@@ -15,12 +15,14 @@ from vtol_aero.files import save_figure  # noqa: E402
 __all__ = ["plot_corridor", "plot_transition"]
 
 
-def plot_corridor(res, path, title="transition corridor", ax=None, save=True):
+def plot_corridor(res, path, title="transition corridor", ax=None, save=True, checks=None):
     """Speed on x, tilt on y; the feasible region shaded with its power, infeasible cells marked
-    by the limit that closes them, in the style of the tilt-rotor corridor literature."""
+    by the limit that closes them, in the style of the tilt-rotor corridor literature.
+    ``checks`` (a :class:`trim.verify.Verification` of the corridor's cells) rings each verified
+    cell by its verdict on the oracle."""
     own = ax is None
     if own:
-        fig, ax = plt.subplots(figsize=(7.5, 5))
+        fig, ax = plt.subplots(figsize=(7.5, 5.6))
     v, t = res.speeds, res.tilts
     p = np.where(res.feasible, res.power_W, np.nan)
     if np.any(res.feasible):
@@ -33,11 +35,20 @@ def plot_corridor(res, path, title="transition corridor", ax=None, save=True):
         ii, jj = np.nonzero(res.limit == lim)
         ax.scatter(v[jj], t[ii], marker=markers[k % len(markers)], s=12, alpha=0.6,
                    label=f"closed by {lim}")
+    styles = {"holds": dict(marker="o", s=40, facecolors="none", edgecolors="lime"),
+              "fails": dict(marker="o", s=40, facecolors="none", edgecolors="red"),
+              "oracle failed": dict(marker="o", s=40, facecolors="none", edgecolors="0.5")}
+    for verdict, style in styles.items():
+        pts = [p for p in (checks.points if checks else []) if p.verdict == verdict]
+        if pts:
+            ax.scatter([p.inputs[0] for p in pts], [p.inputs[4] for p in pts], linewidths=1.5,
+                       label=f"{verdict} on {checks.oracle} ({len(pts)})", **style)
     ax.set_xlabel("airspeed [m/s]")
     ax.set_ylabel("tilt-rotor tilt [deg] (0 = forward, 90 = up)")
     ax.set_title(title)
-    if limits:
-        ax.legend(fontsize=7, loc="upper right")
+    if limits or (checks and checks.points):  # below the axes: the corridor's cells stay clear
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
+                  frameon=False)
     if own and save:
         fig.tight_layout()
         save_figure(fig, path, dpi=120)

@@ -10,6 +10,9 @@ oracle's at that state. A point where the surrogate found no trim is reported as
 oracle cannot say whether a trim exists elsewhere; only where the surrogate claims one can it be
 checked). Schedule nodes are accelerating flight, so there the residual is the oracle's force
 minus the surrogate's, as a fraction of the weight: what the schedule's dynamics got wrong.
+Corridor cells are level trims at a fixed tilt, checked as trims are; by default only the cells
+on the corridor's edge (a feasible cell next to a closed one), where a wrong surrogate moves the
+boundary a designer reads off the figure.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, trim_residuals
 
 __all__ = ["PointCheck", "Verification", "verify_trims", "verify_models", "verify_schedule",
-           "plot_verification", "force_residuals"]
+           "verify_corridor", "corridor_cells", "plot_verification", "force_residuals"]
 
 _RES_KEYS = ("lift", "drag", "pitch")
 
@@ -34,7 +37,7 @@ _RES_KEYS = ("lift", "drag", "pitch")
 @dataclass
 class PointCheck:
     model: str
-    kind: str  # "trim" or "node"
+    kind: str  # "trim", "node" or "cell" (a corridor cell)
     speed: float
     status: str  # the surrogate's status at this point ("trimmed", "infeasible", "optimal", ...)
     verdict: str  # "holds", "fails", "no trim (surrogate)", "oracle failed", "not verified"
@@ -232,6 +235,59 @@ def verify_schedule(model: TrimModel, sched, oracle, tol: float = 0.02,
         checks.append(PointCheck(model.name, "node", float(x[i, 0]), sched.status,
                                  _verdict(res, pred["power"], o["power"], tol, power_tol), x[i],
                                  res, pred["power"], o["power"], f"t = {sched.time[i]:.2f} s"))
+    return Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol,
+                        res_o.message, res_o.time_s)
+
+
+def corridor_cells(corr, which: str = "edge") -> list[tuple[int, int]]:
+    """(tilt index, speed index) of the corridor's feasible cells to verify: ``"edge"``, those
+    with a closed cell beside them along speed or tilt (the corridor's boundary), or ``"all"``."""
+    if which not in ("edge", "all"):
+        raise ValueError(f"corridor cells {which!r}: expected 'edge' or 'all'.")
+    f = np.asarray(corr.feasible, dtype=bool)
+    out = []
+    for i, j in zip(*np.nonzero(f)):
+        if which == "all":
+            out.append((int(i), int(j)))
+            continue
+        nb = [(i + di, j + dj) for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+        if any(0 <= a < f.shape[0] and 0 <= b < f.shape[1] and not f[a, b] for a, b in nb):
+            out.append((int(i), int(j)))
+    return out
+
+
+def verify_corridor(model: TrimModel, corr, oracle, tol: float = 0.02, power_tol: float = 0.05,
+                    cells: str = "edge") -> Verification:
+    """The corridor's trimmed cells (:func:`corridor_cells`: its edge, or all) re-evaluated on
+    ``oracle`` in one batch, each checked as a level trim (residuals and power at the cell's
+    state). The cells' states come from ``corr`` (a :class:`~trim.corridor_map.CorridorResult`
+    of ``model``, or one read back from its CSV); the tilt rotors share RPM and tilt."""
+    idx = corridor_cells(corr, cells)
+    x = np.array([[corr.speeds[j], corr.alpha_deg[i, j], corr.rpm_tilt[i, j],
+                   corr.rpm_tilt[i, j], corr.tilts[i], corr.tilts[i], corr.elevator_deg[i, j],
+                   corr.rpm_hover[i, j]] for i, j in idx], dtype=float).reshape(-1, 8)
+    if not len(x):
+        return Verification([], getattr(oracle, "name", "oracle"), tol, power_tol,
+                            "no trimmed cell to verify")
+    res_o = oracle(x)
+    sd = np.asarray(model.spread(x)) if model.spread is not None else None
+    mass_props = mass_properties(model.aircraft)
+    checks = []
+    for k, (i, j) in enumerate(idx):
+        spread_k = dict(zip(model.outputs, map(float, sd[k]))) if sd is not None else {}
+        p_pred = float(corr.power_W[i, j])
+        where = f"tilt {corr.tilts[i]:g} deg"
+        if res_o.status[k] != "ok":
+            checks.append(PointCheck(model.name, "cell", float(x[k, 0]), "trimmed",
+                                     "oracle failed", x[k], {q: math.nan for q in _RES_KEYS},
+                                     p_pred, math.nan, f"{where}; oracle: {res_o.status[k]}",
+                                     spread_k))
+            continue
+        o = res_o.row(k)
+        res = force_residuals(trim_residuals(model.aircraft, o, x[k], 0.0, mass_props))
+        checks.append(PointCheck(model.name, "cell", float(x[k, 0]), "trimmed",
+                                 _verdict(res, p_pred, o["power"], tol, power_tol), x[k], res,
+                                 p_pred, o["power"], where, spread_k))
     return Verification(checks, getattr(oracle, "name", "oracle"), tol, power_tol,
                         res_o.message, res_o.time_s)
 

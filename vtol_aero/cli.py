@@ -97,6 +97,8 @@ EPILOG_CORRIDOR = """examples:
   vtol-aero corridor --speeds 0:45:5 --tilts 0:110:10 -o corridor.png
   vtol-aero corridor --model models/piml-a --speeds 0:45:1 --tilts 0:110:2 -o corridor.png
   vtol-aero corridor --no-hover-rotors -o wingborne.png
+  vtol-aero corridor --model models/piml-a --verify reference -o corridor.png   # edge cells
+(with --verify: exit status 1 when a verified cell does not hold on the oracle)
 """
 
 EPILOG_SWEEP = """examples:
@@ -558,25 +560,52 @@ def cmd_corridor(args) -> int:
                          f"{len(tilts)} = {len(speeds) * len(tilts)} cells; at most "
                          f"{MAX_CORRIDOR_CELLS} (about 25 ms each). Fix: use coarser steps.")
     csv_path = args.output.rsplit(".", 1)[0] + ".csv"
-    check_outputs([args.output, csv_path], args.force)
+    verify_path = csv_path.rsplit(".", 1)[0] + "_verify.csv"
+    for flag, v in (("--tol", args.tol), ("--power-tol", args.power_tol)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} {v:g}: expected a fraction > 0, e.g. 0.02 for 2 %.")
+    check_outputs([args.output, csv_path] + ([verify_path] if args.verify else []), args.force)
+    oracle = None
+    if args.verify:  # before minutes of corridor: a bad oracle command fails here
+        args.oracle = args.verify
+        oracle = _oracle(args)
     workers = _workers(args.workers)
     model = _trim_model(args)
     res = corridor(model, speeds, tilts, hover_rotors=not args.no_hover_rotors,
                    progress=not args.quiet, workers=workers)
     res.to_csv(csv_path)
+    ver = None
+    if oracle is not None:
+        from trim.verify import verify_corridor
+
+        ver = verify_corridor(model, res, oracle, args.tol, args.power_tol, args.verify_cells)
+        ver.to_csv(verify_path)
     plot_corridor(res, args.output, title=f"transition corridor, {model.name} model"
-                  + (" (hover rotors stopped)" if args.no_hover_rotors else ""))
+                  + (" (hover rotors stopped)" if args.no_hover_rotors else ""), checks=ver)
     if args.json:
         print(json.dumps({"feasible_cells": int(res.feasible.sum()), "cells": res.feasible.size,
                           "time_s": res.time_s, "speed_range": [
                               {"tilt_deg": t, "lowest_mps": _num(lo), "highest_mps": _num(hi)}
-                              for t, lo, hi in res.speed_range()]}, indent=2))
+                              for t, lo, hi in res.speed_range()],
+                          "verification": json.loads(ver.to_json()) if ver else None},
+                         indent=2))
     elif not args.quiet:
         for tilt, lo, hi in res.speed_range():
             span = "closed" if math.isnan(lo) else f"{lo:g}-{hi:g} m/s"
             print(f"tilt {tilt:5.1f} deg: {span}")
-        _say(args, f"wrote {args.output} and {csv_path} ({res.time_s:.0f} s)")
-    return 0
+        if ver is not None:
+            s = ver.summary().get(model.name)
+            if s is None:
+                print(f"on {ver.oracle}: no trimmed cell to verify")
+            else:
+                print(f"on {ver.oracle}: {s['holds']} of {s['points']} {args.verify_cells} "
+                      f"cells hold (within {args.tol:g} of W and W c, power within "
+                      f"{args.power_tol:g}), {s['fails']} fail, {s['oracle_failed']} without "
+                      f"an answer; worst residual {s['worst_residual']:.3g}, worst power "
+                      f"error {s['worst_power_error']:.3g}")
+        _say(args, f"wrote {args.output} and {csv_path}"
+             + (f" and {verify_path}" if ver is not None else "") + f" ({res.time_s:.0f} s)")
+    return 0 if ver is None or ver.holds or not ver.points else 1
 
 
 def _workers(text):
@@ -1031,6 +1060,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes sharing the tilt rows: 'auto' (one per core for grids of "
                         "400 cells or more) or a number")
     p.add_argument("-o", "--output", default="corridor.png", help="PNG (a CSV is written beside)")
+    p.add_argument("--verify", default=None, metavar="ORACLE",
+                   help="re-evaluate trimmed cells on 'reference' or a command (see verify); "
+                        "writes NAME_verify.csv beside the CSV and rings the cells in the figure")
+    p.add_argument("--verify-cells", default="edge", choices=["edge", "all"],
+                   help="which trimmed cells --verify asks about: the corridor's edge (a "
+                        "trimmed cell next to a closed one; default) or all")
+    _add_oracle_tolerances(p)
     p.add_argument("--force", action="store_true", help="replace existing files")
     p.add_argument("--json", action="store_true", help="print the speed range per tilt as JSON")
     p.add_argument("--quiet", action="store_true")
