@@ -17,7 +17,8 @@ dataset). The steps:
 6. ``refine``: PIML-A corrected where its trims are, with a small budget of reference-model
    rows (``trim.refine``), and its trims verified again;
 7. ``corridor``: PIML-A's transition corridor, with every rotor free and wing-borne (hover
-   rotors stopped);
+   rotors stopped); in full and quick modes the free corridor's edge cells are verified on the
+   reference model;
 8. ``transition``: PIML-A's minimum-energy hover-to-cruise schedule, started from that corridor.
 
 The report (``report.html``, static) takes every number it shows from the CSV files the steps
@@ -46,12 +47,12 @@ BUDGETS = {
     "full": {"piml-a": (1000, 240.0), "piml-b": (600, 60.0), "ann": (3000, 30.0),
              "speeds": "0:45:1", "tilts": "0:110:2", "nodes": 60, "transition_s": 240.0,
              "verify_speeds": "0,5,10,15,20,25,30,35,40,45", "refine_budget": 60,
-             "refine_rounds": 8, "gp": True,
+             "refine_rounds": 8, "gp": True, "corridor_verify": True,
              "verify_models": ("lowfi", "piml-a", "piml-b", "ann", "lowfi-gp")},
     "quick": {"piml-a": (400, 75.0), "piml-b": (60, 15.0), "ann": (800, 10.0),
               "speeds": "0:45:5", "tilts": "0:110:10", "nodes": 20, "transition_s": 45.0,
               "verify_speeds": "0,15,35", "refine_budget": 12,
-              "refine_rounds": 4, "gp": True,
+              "refine_rounds": 4, "gp": True, "corridor_verify": True,
               "verify_models": ("lowfi", "piml-a", "piml-b", "ann", "lowfi-gp")},
     "smoke": {"piml-a": (60, 20.0), "piml-b": (10, 10.0), "ann": (100, 5.0),
               "speeds": "0:45:15", "tilts": "0:110:55", "nodes": 10, "transition_s": 30.0,
@@ -117,7 +118,8 @@ def _steps(out: Path, mode: str, seed: int, workers: str) -> list[Step]:
                                  str(out / "refine"), "--quiet"]))
     steps.append(Step("corridor", ["corridor", "--model", str(m / "piml-a"), "--speeds",
                                    b["speeds"], "--tilts", b["tilts"], "--workers", workers,
-                                   "-o", str(out / "corridor.png")]))
+                                   "-o", str(out / "corridor.png")]
+                      + (["--verify", "reference"] if b.get("corridor_verify") else [])))
     steps.append(Step("corridor wing-borne", ["corridor", "--model", str(m / "piml-a"),
                                               "--no-hover-rotors", "--speeds", b["speeds"],
                                               "--tilts", b["tilts"], "--workers", workers, "-o",
@@ -439,7 +441,10 @@ def _report(out: Path, steps: list[Step], record: dict) -> str:
          "flight exists, with its power, and which limit closes each other cell. Twice: with "
          "every rotor free, and wing-borne, with the hover rotors stopped: the corridor "
          "tilt-rotor designers draw, whose lower edge is the speed at which the wing and the "
-         "tilt rotors alone can hold the aircraft."),
+         "tilt rotors alone can hold the aircraft."
+         + (" The first figure rings each cell on the free corridor's edge by whether its trim "
+            "holds on the reference model (corridor_verify.csv)." if b.get("corridor_verify")
+            else "")),
         ("Hover-to-cruise transition", ("transition",), transition_,
          f"Minimum-energy schedule from hover to {FINAL_SPEED:g} m/s level flight, "
          f"{b['nodes']} trapezoidal collocation nodes, acceleration at most 0.3 g, tilt rate at "
