@@ -11,6 +11,7 @@ re-trimming the refined model from scratch and re-evaluating on the oracle with
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -361,3 +362,29 @@ def test_a_corridor_verified_on_the_oracle_checks_its_edge_cells_as_trims(aircra
 
     same = verify_corridor(model, corr, Itself())
     assert same.holds and max(p.worst for p in same.points) < 1e-4, same.table()
+
+
+def test_refine_with_a_corridor_makes_every_edge_cell_of_a_fresh_corridor_hold(aircraft):
+    # checked with verify_corridor on the refined model's corridor computed afresh, code the
+    # loop does not use to decide
+    from trim.verify import verify_corridor
+
+    grid = ([0.0, 15.0, 30.0, 45.0], [0.0, 30.0, 60.0, 90.0])
+    base = base_model(aircraft)
+    before = verify_corridor(base, trim.corridor(base, *grid, hover_rotors=False,
+                                                 progress=False, workers=1), ToyOracle(),
+                             tol=0.01, power_tol=0.03)
+    assert before.points and not before.holds
+    oracle = ToyOracle()
+    res = refine(base, oracle, [15.0, 30.0], budget=60, corridor=grid,
+                 corridor_hover_rotors=False, progress=False, say=None)
+    assert res.status == "converged", res.message
+    assert res.corridor.state == "holds" and "corridor edge: holds" in res.message
+    assert oracle.rows == len(res.row_round) <= 60
+    fresh = trim.corridor(res.model, *grid, hover_rotors=False, progress=False, workers=1)
+    after = verify_corridor(res.model, fresh, ToyOracle(), tol=0.01, power_tol=0.03)
+    assert after.points and after.holds, after.table()
+    assert json.loads(res.to_json())["corridor"]["state"] == "holds"
+    with pytest.raises(ValueError, match="expected at least 2 of each"):
+        refine(base, ToyOracle(), [15.0], corridor=([10.0], [0.0, 90.0]), progress=False,
+               say=None)

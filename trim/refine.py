@@ -33,6 +33,10 @@ the box), when the budget of oracle rows is spent (``budget spent``), or after `
 (``stalled``); it never raises for a failed solve or oracle row
 (the result says what failed).
 
+With ``corridor=(speeds, tilts)`` each round also computes the model's transition corridor on
+that grid and asks the oracle at the cells on its edge (:class:`CorridorTrack`), until every edge
+cell of the current corridor holds as a trim.
+
 With ``folder`` every oracle batch is checkpointed there (``oracle_rows.csv``) as it returns;
 ``resume=True`` replays the loop, which is deterministic, and takes each row it asks for from
 the checkpoint, so a crash or Ctrl-C costs no oracle evaluation that had come back.
@@ -62,8 +66,8 @@ from .trim_point import TrimResult, mass_properties, solve_trim, trim_residuals
 from .verify import PointCheck, Verification, force_residuals
 
 __all__ = ["refine", "speed_support_default", "output_scales", "RefineResult", "RoundSummary",
-           "SpeedTrack", "ScheduleTrack", "load_checkpoint", "write_result", "plot_refine",
-           "CHECKPOINT"]
+           "SpeedTrack", "ScheduleTrack", "CorridorTrack", "load_checkpoint", "write_result",
+           "plot_refine", "CHECKPOINT"]
 
 CHECKPOINT = "oracle_rows.csv"
 MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
@@ -133,6 +137,40 @@ class ScheduleTrack:
                             for h in self.history]}
 
 
+@dataclass
+class CorridorTrack:
+    """Where the transition corridor stands (``refine(..., corridor=(speeds, tilts))``): each
+    round computes the model's corridor on the grid and asks the oracle at up to ``rows`` of the
+    cells on its edge (:func:`trim.verify.corridor_cells`: a trimmed cell beside a closed one)
+    that are not verified yet, those farthest from every row asked so far. A cell holds as a trim
+    does (its residuals on the oracle within ``tol``, its power within ``power_tol``); its row is
+    then kept out of the correction, as a verified trim's is, so the cell stays the model's trim.
+    A verified cell whose trim moves by more than ``MOVED`` box-widths, or that leaves the edge,
+    is verified again. The corridor *holds* when every cell on the current edge holds; it is
+    ``incomplete`` when the only cells left are ones where the oracle gave no answer."""
+
+    speeds: np.ndarray
+    tilts: np.ndarray
+    hover_rotors: bool
+    rows: int
+    state: str = "open"  # open, holds, incomplete
+    result: object = None  # the last CorridorResult
+    verified: dict = field(default_factory=dict)  # (tilt index, speed index) -> row index
+    unanswered: set = field(default_factory=set)  # cells the oracle could not evaluate
+    history: list = field(default_factory=list)  # (round, worst residual asked, asked, edge)
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        return {"speeds": [float(v) for v in self.speeds],
+                "tilts": [float(v) for v in self.tilts], "hover_rotors": self.hover_rotors,
+                "rows_per_round": self.rows, "state": self.state, "message": self.message,
+                "verified_cells": [{"tilt_deg": float(self.tilts[i]),
+                                    "speed_mps": float(self.speeds[j])}
+                                   for i, j in sorted(self.verified)],
+                "history": [{"round": h[0], "worst_residual": _num(h[1]), "asked": h[2],
+                             "edge_cells": h[3]} for h in self.history]}
+
+
 def _farthest(cands, seen, k: int, width) -> list[int]:
     """Indices of ``k`` rows of ``cands`` chosen greedily, each the farthest (box-scaled
     Euclidean distance) from ``seen`` and the ones chosen before it."""
@@ -164,6 +202,7 @@ class RoundSummary:
     oracle_time_s: float
     reused: int = 0  # rows taken from the checkpoint instead of the oracle
     node_miss: float = math.nan  # worst transition node asked this round, model vs oracle
+    edge: tuple = ()  # (cells verified, cells on the corridor's edge) after the round
 
     def line(self) -> str:
         f = lambda v, p: f"{100 * v:.{p}f} %" if math.isfinite(v) else "-"  # noqa: E731
@@ -173,6 +212,8 @@ class RoundSummary:
                 f"{f(self.worst_residual, 2)}, worst power error {f(self.worst_power_error, 1)}; "
                 + (f"worst transition node {f(self.node_miss, 2)}; "
                    if math.isfinite(self.node_miss) else "")
+                + (f"corridor edge {self.edge[0]} of {self.edge[1]} cells hold; "
+                   if self.edge else "")
                 + f"trust region {self.radius:.3g}; {self.time_s:.1f} s")
 
     def to_dict(self) -> dict:
@@ -195,6 +236,7 @@ class RefineResult:
     dataset: Dataset | None  # the input dataset with the usable refine rows appended
     discrepancy_record: dict = field(default_factory=dict)
     schedule: ScheduleTrack | None = None
+    corridor: CorridorTrack | None = None
 
     @property
     def settled(self) -> bool:
@@ -211,6 +253,7 @@ class RefineResult:
                                                    for h in t.history]} for t in self.tracks],
                            "discrepancy": self.discrepancy_record,
                            "transition": self.schedule.to_dict() if self.schedule else None,
+                           "corridor": self.corridor.to_dict() if self.corridor else None,
                            "verification": json.loads(self.verification.to_json())}, indent=2)
 
 
@@ -416,6 +459,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
            folder=None, resume: bool = False, length: float | None = None,
            speed_support: float | None = None, transition: float | None = None,
            transition_nodes: int = 20, node_rows: int = 6, node_tol: float = 0.02,
+           corridor=None, corridor_rows: int = 8, corridor_hover_rotors: bool = True,
            progress: bool = True, say=print) -> RefineResult:
     """Refine ``model`` (a :class:`~trim.model.TrimModel`) against ``oracle`` until its trims at
     ``speeds`` [m/s] hold within ``tol`` (of W, and of W c for the pitching moment) and
@@ -434,6 +478,10 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     (``transition_nodes`` nodes): each round asks at ``node_rows`` of its nodes until the nodes
     asked hold within ``node_tol`` (:class:`ScheduleTrack`); the loop has converged only when
     the schedule holds too.
+    ``corridor`` ``(speeds [m/s], tilts [deg])`` also refines the edge of the model's transition
+    corridor on that grid (``corridor_hover_rotors=False``: the wing-borne one), asking at up to
+    ``corridor_rows`` edge cells a round (:class:`CorridorTrack`); the loop has converged only
+    when every cell on the edge holds too.
     ``say`` gets the one-line summary of each round (``None``: silent)."""
     from tqdm.auto import tqdm
 
@@ -453,6 +501,20 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                              "final speed > 0, at least 3 nodes, 1 row and a tolerance > 0.")
         sched = ScheduleTrack(float(transition), int(transition_nodes), int(node_rows),
                               float(node_tol))
+    ctrack = None
+    if corridor is not None:
+        try:
+            c_speeds, c_tilts = (np.asarray(sorted(set(map(float, g))), dtype=float)
+                                 for g in corridor)
+        except (TypeError, ValueError):
+            raise ValueError(f"refine: corridor {corridor!r}; expected (speeds, tilts), two lists "
+                             "of numbers, e.g. ([0, 5, ..., 45], [0, 10, ..., 110])") from None
+        if len(c_speeds) < 2 or len(c_tilts) < 2 or corridor_rows < 1:
+            raise ValueError(f"refine: a corridor of {len(c_speeds)} speeds and {len(c_tilts)} "
+                             f"tilts, {corridor_rows} rows a round; expected at least 2 of each "
+                             "and 1 row.")
+        ctrack = CorridorTrack(c_speeds, c_tilts, bool(corridor_hover_rotors),
+                               int(corridor_rows))
     names = tuple(model.outputs)
     previous = load_checkpoint(folder) if resume else None
     rows = _Rows(names, folder, previous)
@@ -480,6 +542,8 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         """Discrepancy on every usable row but the verifying ones; the model it gives."""
         nonlocal record, refined
         keep = {t.verified for t in tracks if t.state == "holds" and t.verified is not None}
+        if ctrack is not None:
+            keep |= set(ctrack.verified.values())
         use = [i for i in range(len(rows.x)) if rows.status[i] == "ok" and i not in keep]
         if not use:
             record = {"rows": 0}
@@ -498,7 +562,8 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     for rnd in range(max_rounds):
         t0 = time.perf_counter()
         open_ = [t for t in tracks if t.state == "open"]
-        if not open_ and not (sched is not None and sched.state == "open"):
+        if not open_ and not (sched is not None and sched.state == "open") and not (
+                ctrack is not None and ctrack.state == "open"):
             break
         maps = _maps_left()
         if maps is not None and maps < MAPS_PER_ROUND:
@@ -552,16 +617,22 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         nodes = []
         if sched is not None and sched.state == "open":
             nodes = _schedule_plan(sched, current, rows, width, rnd)
-        plan = (plan + nodes + extra)[:left]
+        cells = []
+        if ctrack is not None and ctrack.state == "open":
+            cells = _corridor_plan(ctrack, current, rows, width, rnd)
+        plan = (plan + nodes + cells + extra)[:left]
         if not plan:
             continue
         idx, t_oracle, o_msg = rows.ask(oracle, np.array([p[1] for p in plan]), rnd)
         worst_r, worst_p = 0.0, 0.0
         probed = {}
-        asked_nodes = []
+        asked_nodes, asked_cells = [], []
         for (t, x, kind, r), i in zip(plan, idx):
             if kind == "node":
                 asked_nodes.append((x, i))
+                continue
+            if kind == "cell":
+                asked_cells.append((t, x, i))
                 continue
             if kind == "probe":
                 probed.setdefault(id(t), (t, []))[1].append(rows.status[i] == "ok")
@@ -602,6 +673,9 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                              f"{100 * mw:.2f} % and the oracle {100 * worst:.2f} % (round {rnd})")
         if asked_nodes:
             _score_nodes(sched, current, rows, asked_nodes, names, model.aircraft, mp, rnd)
+        if asked_cells:
+            _score_cells(ctrack, current, rows, asked_cells, names, model.aircraft, mp, rnd,
+                         tol, power_tol)
         for t, ok in probed.values():
             t.failures += 1  # a round spent about a state the oracle could not answer
             t.radius = max(RADIUS[0], 0.5 * t.radius)
@@ -627,16 +701,19 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                             float(record.get("length", math.nan)),
                             time.perf_counter() - t0, t_oracle, rows.reused,
                             sched.history[-1][1] if sched is not None and sched.history
-                            and sched.history[-1][0] == rnd else math.nan)
+                            and sched.history[-1][0] == rnd else math.nan,
+                            _edge_count(ctrack))
         rows.reused = 0
         rounds.append(summ)
         if say:
             say(summ.line())
     sched_ok = sched is None or sched.state == "holds"
     sched_open = sched is not None and sched.state == "open"
-    if all(t.state in ("holds", "infeasible") for t in tracks) and sched_ok:
+    corr_ok = ctrack is None or ctrack.state == "holds"
+    corr_open = ctrack is not None and ctrack.state == "open"
+    if all(t.state in ("holds", "infeasible") for t in tracks) and sched_ok and corr_ok:
         status = "converged"
-    elif all(t.state != "open" for t in tracks) and not sched_open:
+    elif all(t.state != "open" for t in tracks) and not sched_open and not corr_open:
         status = "incomplete"  # a speed outside the box, or where the oracle gave no answer
     # the final trims and their verification
     trims, checks = [], []
@@ -679,13 +756,15 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                   if failed else "")
                + (f"; transition to {sched.v_final:g} m/s: {sched.state} ({sched.message})"
                   if sched is not None else "")
+               + (f"; corridor edge: {ctrack.state} ({ctrack.message})"
+                  if ctrack is not None else "")
                + f"; {len(rows.x)} oracle rows of a budget of {budget}, {len(rounds)} rounds.")
     ds_out = None
     if dataset is not None:
         ds_out = _augment(dataset, rows, getattr(oracle, "name", "oracle"))
     return RefineResult(status, message, current, trims, ver, rounds, tracks,
                         rows.result(getattr(oracle, "name", "oracle")), rows.round, ds_out,
-                        record, sched)
+                        record, sched, ctrack)
 
 
 def _schedule_plan(sched: ScheduleTrack, model: TrimModel, rows: _Rows, width, rnd: int) -> list:
@@ -755,6 +834,72 @@ def _score_nodes(sched: ScheduleTrack, model: TrimModel, rows: _Rows, asked, nam
                          f"{100 * NODE_MARGIN * sched.tol:g} %)"
                          + (f"; {len(asked) - len(misses)} not answered" if len(misses) < len(
                              asked) else ""))
+
+
+def _corridor_plan(ct: CorridorTrack, model: TrimModel, rows: _Rows, width, rnd: int) -> list:
+    """Compute the model's corridor, keep the verified cells that are still on its edge at the
+    state they were verified at, and plan oracle rows at up to ``ct.rows`` of the others."""
+    from .corridor_map import corridor
+    from .verify import corridor_cells
+
+    corr = corridor(model, ct.speeds, ct.tilts, hover_rotors=ct.hover_rotors, progress=False,
+                    workers=1)
+    ct.result = corr
+    edge = corridor_cells(corr, "edge")
+    xs = {c: np.array([corr.speeds[c[1]], corr.alpha_deg[c], corr.rpm_tilt[c],
+                       corr.rpm_tilt[c], corr.tilts[c[0]], corr.tilts[c[0]],
+                       corr.elevator_deg[c], corr.rpm_hover[c]], dtype=float) for c in edge}
+    ct.verified = {c: i for c, i in ct.verified.items()
+                   if c in xs and _distance(model, xs[c], rows.x[i]) <= MOVED}
+    todo = [c for c in edge if c not in ct.verified and c not in ct.unanswered]
+    if not todo:
+        if not edge:
+            ct.state, ct.message = "holds", f"round {rnd}: the corridor has no edge on the grid"
+        elif ct.unanswered & set(edge):
+            ct.state = "incomplete"
+            ct.message = (f"round {rnd}: {len(ct.verified)} of {len(edge)} edge cells hold; "
+                          f"the oracle gave no answer at the other {len(edge) - len(ct.verified)}")
+        else:
+            ct.state = "holds"
+            ct.message = f"round {rnd}: every one of the {len(edge)} edge cells holds"
+        ct.history.append((rnd, math.nan, 0, len(edge)))
+        return []
+    seen = [x for x, st in zip(rows.x, rows.status) if st == "ok"]
+    pick = _farthest(np.array([xs[c] for c in todo]), seen, ct.rows, width)
+    ct.message = (f"round {rnd}: {len(ct.verified)} of {len(edge)} edge cells hold; asking at "
+                  f"{len(pick)} more")
+    return [((ct, todo[k]), xs[todo[k]], "cell", corr) for k in pick]
+
+
+def _edge_count(ct: CorridorTrack | None) -> tuple:
+    """(cells verified, cells on the edge) of the corridor last computed; () without one."""
+    if ct is None or ct.result is None:
+        return ()
+    from .verify import corridor_cells
+
+    return (len(ct.verified), len(corridor_cells(ct.result, "edge")))
+
+
+def _score_cells(ct: CorridorTrack, model: TrimModel, rows: _Rows, asked, names, aircraft, mp,
+                 rnd: int, tol: float, power_tol: float) -> None:
+    """The asked edge cells on the oracle, each as a trim: its residuals there within ``tol``
+    and the model's power within ``power_tol`` of the oracle's."""
+    worst_all, n_edge = 0.0, len(ct.verified) + len(asked)
+    for (_, cell), x, i in asked:
+        if rows.status[i] != "ok":
+            ct.unanswered.add(cell)
+            continue
+        o = dict(zip(names, rows.y[i]))
+        res = force_residuals(trim_residuals(aircraft, o, x, 0.0, mp))
+        worst = max(abs(v) for v in res.values())
+        p_pred = model.outputs_at(x)["power"]
+        perr = (p_pred - o["power"]) / max(abs(o["power"]), 1e-9)
+        worst_all = max(worst_all, worst)
+        if worst <= tol and abs(perr) <= power_tol:
+            ct.verified[cell] = int(i)
+    ct.history.append((rnd, worst_all, len(asked), n_edge))
+    ct.message = (f"round {rnd}: {len(ct.verified)} edge cells hold; worst of the {len(asked)} "
+                  f"asked {100 * worst_all:.2f} % of W")
 
 
 def _augment(ds: Dataset, rows: _Rows, source: str) -> Dataset:

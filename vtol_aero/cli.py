@@ -135,9 +135,11 @@ EPILOG_REFINE = """examples:
   vtol-aero trim --model refined/model --speed 0,5,10    # every command reads the refined model
   vtol-aero refine --model models/piml-a --data trim --out refined --resume   # after Ctrl-C
   vtol-aero refine --model m --data mine.csv --oracle "python my_cfd.py" --budget 20 --out r
+  vtol-aero refine --model models/lowfi-gp --data trim --corridor --budget 80 --out refined
 Each round trims the model at the open speeds (inside a trust region), asks the oracle there in
 one batch (checkpointed to OUT/oracle_rows.csv as it returns) and fits a local correction; it
-stops when every trim holds (exit 0) or the budget is spent (exit 1). OUT gets model/, data.csv
+stops when every trim (and, asked for, every schedule node and corridor edge cell) holds (exit
+0) or the budget is spent (exit 1). OUT gets model/, data.csv
 (the dataset with the new rows), verify.csv, refine.json and refine.png. docs/refine.md explains.
 """
 
@@ -864,6 +866,17 @@ def cmd_refine(args) -> int:
                          f"{args.node_rows}: expected 3 to 200 nodes and 1 to 200 rows a round.")
     if args.budget < 1 or args.budget > 10000:
         raise InputError(f"--budget {args.budget}: expected 1 to 10000 oracle rows.")
+    corridor = None
+    if args.corridor:
+        corridor = (_grid(args.corridor_speeds, "corridor-speeds"),
+                    _grid(args.corridor_tilts, "corridor-tilts"))
+        if len(corridor[0]) * len(corridor[1]) > MAX_CORRIDOR_CELLS:
+            raise InputError(f"--corridor-speeds {args.corridor_speeds} --corridor-tilts "
+                             f"{args.corridor_tilts}: more than {MAX_CORRIDOR_CELLS} cells. "
+                             "Fix: use coarser steps.")
+        if not 1 <= args.corridor_rows <= 200:
+            raise InputError(f"--corridor-rows {args.corridor_rows}: expected 1 to 200 rows a "
+                             "round.")
     if not 1 <= args.max_rounds <= 200:
         raise InputError(f"--max-rounds {args.max_rounds}: expected 1 to 200.")
     speeds = _floats(args.speed, "speed")
@@ -893,7 +906,10 @@ def cmd_refine(args) -> int:
                      explore=not args.no_explore, folder=out,
                      resume=args.resume, transition=args.transition,
                      transition_nodes=args.transition_nodes, node_rows=args.node_rows,
-                     node_tol=args.node_tol, progress=not args.quiet, say=say)
+                     node_tol=args.node_tol, corridor=corridor,
+                     corridor_rows=args.corridor_rows,
+                     corridor_hover_rotors=not args.corridor_no_hover_rotors,
+                     progress=not args.quiet, say=say)
     except KeyboardInterrupt:
         print(f"vtol-aero: interrupted; every oracle row that came back is in "
               f"{out / CHECKPOINT}. Continue with the same command and --resume.",
@@ -1173,6 +1189,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--node-rows", type=int, default=6, help="oracle rows at nodes per round")
     p.add_argument("--node-tol", type=float, default=0.02,
                    help="node force residual tolerance, fraction of W (and W c)")
+    p.add_argument("--corridor", action="store_true",
+                   help="also refine the edge of the transition corridor: each round computes "
+                        "it on the grid below and asks at edge cells not yet verified, until "
+                        "every edge cell holds within --tol")
+    p.add_argument("--corridor-speeds", default="0:45:5", help="the corridor's LO:HI:STEP [m/s]")
+    p.add_argument("--corridor-tilts", default="0:110:10", help="the corridor's LO:HI:STEP [deg]")
+    p.add_argument("--corridor-rows", type=int, default=8,
+                   help="oracle rows at edge cells per round")
+    p.add_argument("--corridor-no-hover-rotors", action="store_true",
+                   help="refine the wing-borne corridor (hover rotors stopped) instead")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted refine in --out from its checkpoint (no oracle "
