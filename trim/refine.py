@@ -840,15 +840,13 @@ def _corridor_plan(ct: CorridorTrack, model: TrimModel, rows: _Rows, width, rnd:
     """Compute the model's corridor, keep the verified cells that are still on its edge at the
     state they were verified at, and plan oracle rows at up to ``ct.rows`` of the others."""
     from .corridor_map import corridor
-    from .verify import corridor_cells
+    from .verify import cell_inputs, corridor_cells
 
     corr = corridor(model, ct.speeds, ct.tilts, hover_rotors=ct.hover_rotors, progress=False,
                     workers=1)
     ct.result = corr
     edge = corridor_cells(corr, "edge")
-    xs = {c: np.array([corr.speeds[c[1]], corr.alpha_deg[c], corr.rpm_tilt[c],
-                       corr.rpm_tilt[c], corr.tilts[c[0]], corr.tilts[c[0]],
-                       corr.elevator_deg[c], corr.rpm_hover[c]], dtype=float) for c in edge}
+    xs = {c: cell_inputs(corr, *c) for c in edge}
     ct.verified = {c: i for c, i in ct.verified.items()
                    if c in xs and _distance(model, xs[c], rows.x[i]) <= MOVED}
     todo = [c for c in edge if c not in ct.verified and c not in ct.unanswered]
@@ -884,7 +882,7 @@ def _score_cells(ct: CorridorTrack, model: TrimModel, rows: _Rows, asked, names,
                  rnd: int, tol: float, power_tol: float) -> None:
     """The asked edge cells on the oracle, each as a trim: its residuals there within ``tol``
     and the model's power within ``power_tol`` of the oracle's."""
-    worst_all, n_edge = 0.0, len(ct.verified) + len(asked)
+    worst_all = 0.0
     for (_, cell), x, i in asked:
         if rows.status[i] != "ok":
             ct.unanswered.add(cell)
@@ -897,7 +895,7 @@ def _score_cells(ct: CorridorTrack, model: TrimModel, rows: _Rows, asked, names,
         worst_all = max(worst_all, worst)
         if worst <= tol and abs(perr) <= power_tol:
             ct.verified[cell] = int(i)
-    ct.history.append((rnd, worst_all, len(asked), n_edge))
+    ct.history.append((rnd, worst_all, len(asked), _edge_count(ct)[1]))
     ct.message = (f"round {rnd}: {len(ct.verified)} edge cells hold; worst of the {len(asked)} "
                   f"asked {100 * worst_all:.2f} % of W")
 

@@ -29,7 +29,8 @@ from .model import TrimModel
 from .trim_point import TrimResult, mass_properties, trim_residuals
 
 __all__ = ["PointCheck", "Verification", "verify_trims", "verify_models", "verify_schedule",
-           "verify_corridor", "corridor_cells", "plot_verification", "force_residuals"]
+           "verify_corridor", "corridor_cells", "cell_inputs", "plot_verification",
+           "force_residuals"]
 
 _RES_KEYS = ("lift", "drag", "pitch")
 
@@ -256,16 +257,22 @@ def corridor_cells(corr, which: str = "edge") -> list[tuple[int, int]]:
     return out
 
 
+def cell_inputs(corr, i: int, j: int) -> np.ndarray:
+    """The 8 inputs of a corridor's trimmed cell (tilt index ``i``, speed index ``j``): the tilt
+    rotors share RPM and tilt, as in the symmetric trim."""
+    return np.array([corr.speeds[j], corr.alpha_deg[i, j], corr.rpm_tilt[i, j],
+                     corr.rpm_tilt[i, j], corr.tilts[i], corr.tilts[i], corr.elevator_deg[i, j],
+                     corr.rpm_hover[i, j]], dtype=float)
+
+
 def verify_corridor(model: TrimModel, corr, oracle, tol: float = 0.02, power_tol: float = 0.05,
                     cells: str = "edge") -> Verification:
     """The corridor's trimmed cells (:func:`corridor_cells`: its edge, or all) re-evaluated on
     ``oracle`` in one batch, each checked as a level trim (residuals and power at the cell's
     state). The cells' states come from ``corr`` (a :class:`~trim.corridor_map.CorridorResult`
-    of ``model``, or one read back from its CSV); the tilt rotors share RPM and tilt."""
+    of ``model``, or one read back from its CSV)."""
     idx = corridor_cells(corr, cells)
-    x = np.array([[corr.speeds[j], corr.alpha_deg[i, j], corr.rpm_tilt[i, j],
-                   corr.rpm_tilt[i, j], corr.tilts[i], corr.tilts[i], corr.elevator_deg[i, j],
-                   corr.rpm_hover[i, j]] for i, j in idx], dtype=float).reshape(-1, 8)
+    x = np.array([cell_inputs(corr, i, j) for i, j in idx], dtype=float).reshape(-1, 8)
     if not len(x):
         return Verification([], getattr(oracle, "name", "oracle"), tol, power_tol,
                             "no trimmed cell to verify")
