@@ -91,6 +91,7 @@ def known(default_model):
     return sur, hist, lowfi, g, ds.part("validation").inputs[:12]
 
 
+@pytest.mark.slow  # the physics on 40 rows, compiled twice: about 17 s
 def test_a_known_discrepancy_is_recovered_and_far_away_the_prior_remains(known):
     sur, hist, lowfi, g, xv = known
     err = np.asarray(sur.batch(xv)) - np.asarray(lowfi.batch(xv)) - g(xv)
@@ -117,6 +118,7 @@ def test_a_known_discrepancy_is_recovered_and_far_away_the_prior_remains(known):
                                np.asarray(jax.vmap(sur.predictive_std)(jnp.asarray(xv[:3]))))
 
 
+@pytest.mark.slow  # shares the fixture above
 def test_a_saved_lowfi_gp_loads_identically_as_format_5(known, tmp_path):
     sur, hist, _, _, xv = known
     save_model(sur, tmp_path / "gp", hist)
