@@ -23,7 +23,9 @@ import vtol_aero
 from vtol_aero.data import bundled
 from vtol_aero.training import Ensemble, TrainConfig, kfold, rmse, train
 
-KINDS = ("lowfi", "ann", "piml-b", "piml-a")
+KINDS = ("lowfi", "ann", "piml-b", "piml-a", "lowfi-gp")
+NETS = ("ann", "piml-b", "piml-a")  # the kinds with a seed (spread and ensemble coverage)
+ONCE = ("lowfi", "lowfi-gp")  # no seed: one fit
 KEEP_MARKER = "<!-- sections below are written by other benchmarks and kept -->"
 CV_HEADING = "## 5-fold cross-validation"
 
@@ -55,7 +57,7 @@ def main():
     res, ens, times = {}, {}, {}
     for kind in KINDS:
         members, errs, tt = [], [], []
-        for seed in seeds if kind != "lowfi" else [0]:
+        for seed in seeds if kind not in ONCE else [0]:
             t0 = time.perf_counter()
             sur, _ = train(kind, tr.inputs, tr.columns(outs), model=model, tc=tc(kind, seed))
             tt.append(time.perf_counter() - t0)
@@ -63,21 +65,22 @@ def main():
             errs.append(rmse(sur, va.inputs, va.columns(outs)))
         res[kind] = np.array(errs)
         times[kind] = float(np.mean(tt))
-        ens[kind] = Ensemble(members)
+        if kind in NETS:
+            ens[kind] = Ensemble(members)
         print(kind, res[kind].mean(axis=0), file=sys.stderr)
 
     # extrapolation: train on speed <= 30 m/s, test above (usable rows)
     u = ds.usable
     lo, hi = u.select(u.inputs[:, 0] <= 30.0), u.select(u.inputs[:, 0] > 30.0)
     extra = {}
-    for kind in ("lowfi", "ann", "piml-a"):
+    for kind in ("lowfi", "ann", "piml-a", "lowfi-gp"):
         sur, _ = train(kind, lo.inputs, lo.columns(outs), model=model, tc=tc(kind, 0))
         extra[kind] = rmse(sur, hi.inputs, hi.columns(outs))
 
     cv = {}
     if args.cv:
         for kind in KINDS:
-            cv[kind] = kfold(ds, kind, k=5, seeds=seeds if kind != "lowfi" else [0],
+            cv[kind] = kfold(ds, kind, k=5, seeds=seeds if kind not in ONCE else [0],
                              tc=tc(kind, 0), model=model)
 
     std = va.columns(outs).std(axis=0)
@@ -102,24 +105,26 @@ def main():
         best = KINDS[int(np.argmin(vals))]
         lines.append(f"| {o} | {std[j]:.4g} | " + " | ".join(f"{v:.4g}" for v in vals)
                      + f" | {best} |")
-    lines += ["", "Spread over seeds (standard deviation of the RMSE):", "",
-              "| output | " + " | ".join(KINDS[1:]) + " |", "|---|" + "---:|" * 3]
+    lines += ["", "(lowfi-gp, the physics plus a Gaussian-process discrepancy, has no seed: one "
+              "fit.) Spread over seeds (standard deviation of the RMSE):", "",
+              "| output | " + " | ".join(NETS) + " |", "|---|" + "---:|" * len(NETS)]
     for j, o in enumerate(outs):
-        lines.append(f"| {o} | " + " | ".join(f"{res[k][:, j].std():.3g}" for k in KINDS[1:])
+        lines.append(f"| {o} | " + " | ".join(f"{res[k][:, j].std():.3g}" for k in NETS)
                      + " |")
     lines += ["", "Ensemble of the seeds: fraction of validation values inside mean +- 2 spread:",
-              "", "| output | " + " | ".join(KINDS[1:]) + " |", "|---|" + "---:|" * 3]
-    cov = {k: ens[k].coverage(va.inputs, va.columns(outs)) for k in KINDS[1:]}
+              "", "| output | " + " | ".join(NETS) + " |", "|---|" + "---:|" * len(NETS)]
+    cov = {k: ens[k].coverage(va.inputs, va.columns(outs)) for k in NETS}
     for j, o in enumerate(outs):
-        lines.append(f"| {o} | " + " | ".join(f"{cov[k][j]:.2f}" for k in KINDS[1:]) + " |")
+        lines.append(f"| {o} | " + " | ".join(f"{cov[k][j]:.2f}" for k in NETS) + " |")
     lines += ["", "Mean training time per model: " + ", ".join(
         f"{k} {times[k]:.0f} s" for k in KINDS[1:]) + " (2-core CPU, including compilation).",
         "", f"## Extrapolation: trained on speed <= 30 m/s ({len(lo)} rows), tested above "
-        f"({len(hi)} rows)", "", "| output | lowfi | ann | piml-a | piml-a / ann |",
-        "|---|---:|---:|---:|---:|"]
+        f"({len(hi)} rows)", "", "| output | lowfi | ann | piml-a | lowfi-gp | piml-a / ann |",
+        "|---|---:|---:|---:|---:|---:|"]
     for j, o in enumerate(outs):
         lines.append(f"| {o} | {extra['lowfi'][j]:.4g} | {extra['ann'][j]:.4g} | "
-                     f"{extra['piml-a'][j]:.4g} | {extra['piml-a'][j] / extra['ann'][j]:.2f} |")
+                     f"{extra['piml-a'][j]:.4g} | {extra['lowfi-gp'][j]:.4g} | "
+                     f"{extra['piml-a'][j] / extra['ann'][j]:.2f} |")
     if cv:
         lines += ["", "## 5-fold cross-validation x seeds: RMSE mean (spread)", "",
                   "| output | " + " | ".join(KINDS) + " |", "|---|" + "---:|" * len(KINDS)]
