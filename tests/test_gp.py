@@ -103,15 +103,16 @@ def test_a_known_discrepancy_is_recovered_and_far_away_the_prior_remains(known):
     # the physics gate keeps every output (each is far better than the physics alone)
     assert hist.gate == [1.0] * 4
     # far from every row the kernel vanishes: the discrepancy is the process's mean and the
-    # spread its prior standard deviation (analytic limit)
+    # spread its prior standard deviation with the noise (analytic limit)
     far = jnp.full(8, 1e6)
     tn = sur.t_norm
+    prior = np.asarray(tn.std * jnp.sqrt(sur.signal2 + sur.noise2))
     np.testing.assert_allclose(sur.discrepancy(far), tn.mean + tn.std * sur.mean, rtol=1e-12)
-    np.testing.assert_allclose(sur.predictive_std(far), tn.std * jnp.sqrt(sur.signal2),
-                               rtol=1e-12)
-    # at a training row the spread is no larger than the noise allows
+    np.testing.assert_allclose(sur.predictive_std(far), prior, rtol=1e-12)
+    # near the rows the spread is smaller, and never below the noise
     sd_row = np.asarray(sur.predictive_std(jnp.asarray(xv[0])))
-    assert np.all(sd_row < np.asarray(tn.std * jnp.sqrt(sur.signal2)))
+    assert np.all(sd_row < prior)
+    assert np.all(sd_row >= np.asarray(tn.std * jnp.sqrt(sur.noise2)) * (1 - 1e-12))
     # a trim model reports that spread at its points
     model = trim.TrimModel.from_surrogate(sur, bundled("paper").bounds)
     np.testing.assert_allclose(np.asarray(model.spread(xv[:3])),

@@ -10,8 +10,8 @@ and ``l_j`` (8,) are one length per input (automatic relevance determination). T
 function of the inputs explains) are chosen by maximising the log marginal likelihood of the
 training rows (Rasmussen and Williams 2006, eq. 2.30), with gradients from JAX and scipy's
 L-BFGS-B, from two starting lengths. Nothing but the training rows is used: no held-out slice,
-no validation rows. The fitted model is the posterior mean; its posterior standard deviation is
-what the trim commands report as the model's spread.
+no validation rows. The fitted model is the posterior mean; its predictive standard deviation
+(the posterior's plus the noise) is what the trim commands report as the model's spread.
 
 An output whose leave-one-out error (closed form: ``e_i = w_i / (K^-1)_ii``, Rippa 1999) is not
 below the bare physics' error on the same rows comes from the physics alone (its gate is 0).
@@ -92,13 +92,14 @@ def fit_gp(u, residual, names, progress: bool = False) -> dict:
     """Fit one GP per output to ``residual`` (n, k) (data minus physics, normalised per output)
     at normalised inputs ``u`` (n, 8). Returns the arrays of the ``lowfi-gp`` surrogate
     (``inv_length`` (k, 8), ``signal2`` (k,), ``mean`` (k,), ``weights`` (n, k), ``k_inv``
-    (k, n, n)), the leave-one-out errors (n, k) in the same units and a record per output."""
+    (k, n, n), ``noise2`` (k,)), the leave-one-out errors (n, k) in the same units and a record
+    per output."""
     from tqdm.auto import tqdm
 
     u = jnp.asarray(u, dtype=float)
     r = np.asarray(residual, dtype=float)
     n, k = r.shape
-    inv_l, s2, mean = np.zeros((k, 8)), np.zeros(k), np.zeros(k)
+    inv_l, s2, mean, n2 = np.zeros((k, 8)), np.zeros(k), np.zeros(k), np.zeros(k)
     w, kinv, loo = np.zeros((n, k)), np.zeros((k, n, n)), np.zeros((n, k))
     record = {}
     for j in tqdm(range(k), desc="lowfi-gp: marginal likelihood", disable=not progress,
@@ -109,6 +110,7 @@ def fit_gp(u, residual, names, progress: bool = False) -> dict:
         ci = np.linalg.inv(np.linalg.cholesky(gram))
         kinv[j] = ci.T @ ci
         inv_l[j], s2[j], mean[j] = np.exp(-th[:8]), math.exp(2 * th[8]), th[10]
+        n2[j] = math.exp(2 * th[9])
         w[:, j] = kinv[j] @ (r[:, j] - mean[j])
         loo[:, j] = w[:, j] / np.diag(kinv[j])
         record[names[j]] = {"lengths": [float(v) for v in np.exp(th[:8])],
@@ -116,4 +118,4 @@ def fit_gp(u, residual, names, progress: bool = False) -> dict:
                             "mean": float(th[10]), "neg_log_marginal_likelihood": nll,
                             "optimiser": msg}
     return {"inv_length": inv_l, "signal2": s2, "mean": mean, "weights": w, "k_inv": kinv,
-            "loo": loo, "record": record}
+            "noise2": n2, "loo": loo, "record": record}

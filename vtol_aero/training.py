@@ -366,9 +366,9 @@ def _train_gp(cfg: SurrogateConfig, x, y, model, tc: TrainConfig, progress: bool
     gate = tuple(1.0 if a <= b else 0.0 for a, b in zip(e_loo, e_phys)) if tc.physics_gate \
         else ()
     sur = eqx.tree_at(lambda m: (m.t_norm, m.centres, m.inv_length, m.signal2, m.mean,
-                                 m.weights, m.k_inv), sur,
+                                 m.weights, m.k_inv, m.noise2), sur,
                       (tn, jnp.asarray(u), *(jnp.asarray(fit[k]) for k in (
-                          "inv_length", "signal2", "mean", "weights", "k_inv"))))
+                          "inv_length", "signal2", "mean", "weights", "k_inv", "noise2"))))
     sur = dataclasses.replace(sur, gate=gate)
     fitted = (np.asarray(jax.jit(jax.vmap(sur))(xj)) - y) / ys
     kept = np.asarray(gate) if gate else np.ones(len(cfg.outputs))
