@@ -1,6 +1,7 @@
 """The command line, run as a user would (subprocess)."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -192,3 +193,29 @@ def test_a_process_reuses_a_model_only_while_its_files_are_unchanged(tmp_path):
     st = meta.stat()
     os.utime(meta, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
     assert _trim_model(args) is not first
+
+
+def test_trim_reports_a_models_spread_in_units_of_the_weight():
+    # the spread of CL, Cm and power at each trim, as fractions of W (W c) and in W: checked
+    # against the aircraft file's numbers by hand (q_ref S / W with W = m g)
+    from types import SimpleNamespace
+
+    from vtol_aero.aircraft import load_aircraft
+    from vtol_aero.cli import _trim_spread
+
+    ac = load_aircraft("default")
+    sd = np.array([0.01, 0.002, 0.003, 0.0, 0.02, 0.0, 50.0])  # CL CD CY Cl Cm Cn power
+    model = SimpleNamespace(aircraft=ac, outputs=("CL", "CD", "CY", "Cl", "Cm", "Cn", "power"),
+                            spread=lambda x: np.tile(sd, (len(x), 1)))
+    ok = SimpleNamespace(ok=True, inputs=np.zeros(8))
+    none = SimpleNamespace(ok=False, inputs=np.zeros(8))
+    out = _trim_spread(model, [ok, none, ok])
+    q_s_over_w = (0.5 * ac.air.density * ac.reference.speed**2 * ac.reference.area
+                  / (ac.mass.mass * 9.80665))
+    for row in (out[0], out[2]):
+        assert row[0] == pytest.approx(0.01 * q_s_over_w, rel=1e-12)
+        assert row[1] == pytest.approx(0.02 * q_s_over_w, rel=1e-12)
+        assert row[2] == 50.0
+    assert all(math.isnan(v) for v in out[1])
+    model.spread = None
+    assert all(math.isnan(v) for row in _trim_spread(model, [ok]) for v in row)

@@ -526,30 +526,80 @@ def cmd_trim(args) -> int:
     model = _trim_model(args)
     gamma = math.radians(args.gamma_deg)
     results = [solve_trim(model, v, gamma, asymmetric=args.asymmetric) for v in speeds]
+    spread = _trim_spread(model, results)
     rows = ["speed_mps,gamma_deg,status,power_W,alpha_deg,rpm_star,rpm_port,rpm_hover,"
-            "tilt_star_deg,tilt_port_deg,elevator_deg,max_residual,message"]
-    for r in results:
+            "tilt_star_deg,tilt_port_deg,elevator_deg,max_residual,spread_lift,spread_pitch,"
+            "spread_power_W,message"]
+    for r, sd in zip(results, spread):
         x = r.inputs
         res = max((abs(v) for v in r.residuals.values()), default=float("nan"))
         rows.append(f"{r.speed:g},{r.flight_path_angle_deg:g},{r.status},{r.power_W:.6g},"
                     f"{x[1]:.6g},{x[2]:.6g},{x[3]:.6g},{x[7]:.6g},{x[4]:.6g},{x[5]:.6g},"
-                    f"{x[6]:.6g},{res:.3g},\"{r.message}\"")
+                    f"{x[6]:.6g},{res:.3g},{sd[0]:.3g},{sd[1]:.3g},{sd[2]:.4g},"
+                    f"\"{r.message}\"")
     if out:
         write_text(out, "\n".join(rows) + "\n")
+    has_spread = model.spread is not None
     if args.json:
-        print(json.dumps([r.to_dict() for r in results], indent=2))
+        print(json.dumps([{**r.to_dict(), **({"spread": {
+            "lift": _num(sd[0]), "pitch": _num(sd[1]), "power_W": _num(sd[2])}}
+            if has_spread else {})} for r, sd in zip(results, spread)], indent=2))
     else:
         print(f"{'V m/s':>6s} {'status':>20s} {'power W':>9s} {'alpha':>7s} {'rpm tilt':>9s} "
-              f"{'rpm hover':>9s} {'tilt':>6s} {'elev':>6s}")
-        for r in results:
+              f"{'rpm hover':>9s} {'tilt':>6s} {'elev':>6s}"
+              + (f" {'2sd lift':>9s} {'2sd P W':>8s}" if has_spread else ""))
+        for r, sd in zip(results, spread):
             x = r.inputs
             print(f"{r.speed:6.1f} {r.status:>20s} {r.power_W:9.1f} {x[1]:7.2f} {x[2]:9.0f} "
-                  f"{x[7]:9.0f} {x[4]:6.1f} {x[6]:6.2f}")
+                  f"{x[7]:9.0f} {x[4]:6.1f} {x[6]:6.2f}"
+                  + (f" {200 * sd[0]:8.1f}% {2 * sd[2]:8.0f}" if has_spread else ""))
             if not r.ok:
                 print(f"       {r.message}")
+        from .discrepancy import Refined
+
+        # a refined model's spread is its base model's, which its refine rows have corrected
+        # near them: its trims' check is refine's verify.csv, not this note
+        wide = [] if isinstance(model.fun, Refined) else [
+            f"{r.speed:g}" for r, sd in zip(results, spread)
+            if r.ok and max(2 * sd[0], 2 * sd[1]) > SPREAD_WARN]
+        if wide:
+            print(f"vtol-aero: note: at {', '.join(wide)} m/s the model's own spread (two "
+                  f"standard deviations of lift or pitching moment) exceeds {SPREAD_WARN:.0%} of "
+                  "W (W c): check those trims on the data's source ('vtol-aero verify') or "
+                  "refine the model there ('vtol-aero refine').", file=sys.stderr)
         if out:
             _say(args, f"wrote {out}")
     return 0 if all(r.ok for r in results) else 1
+
+
+SPREAD_WARN = 0.02  # two spreads of lift or pitch above this (of W, W c): a trim to check
+
+
+def _trim_spread(model, results) -> list:
+    """Per trim: the model's spread (an ensemble's or a Gaussian process's standard deviation)
+    of lift and of the pitching-moment coefficient's moment as fractions of W and W c, and of
+    power in W; NaN where the model has none or found no trim."""
+    nan = (math.nan,) * 3
+    if model.spread is None:
+        return [nan] * len(results)
+    from trim.trim_point import mass_properties
+
+    ok = [r for r in results if r.ok]
+    if not ok:
+        return [nan] * len(results)
+    sd = np.asarray(model.spread(np.array([r.inputs for r in ok])))
+    ref, w = model.aircraft.reference, mass_properties(model.aircraft)[0]
+    qs = 0.5 * model.aircraft.air.density * ref.speed**2 * ref.area
+    i = {k: model.outputs.index(k) for k in ("CL", "Cm", "power")}
+    it = iter(sd)
+    out = []
+    for r in results:
+        if not r.ok:
+            out.append(nan)
+            continue
+        row = next(it)
+        out.append((row[i["CL"]] * qs / w, row[i["Cm"]] * qs / w, row[i["power"]]))
+    return out
 
 
 def cmd_corridor(args) -> int:
