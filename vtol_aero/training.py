@@ -620,7 +620,7 @@ def train_on_dataset(config: SurrogateConfig | str, dataset: Dataset,
         raise InputError(f"lowfi-gp with ensemble = {ensemble} and cv = {cv}: a Gaussian "
                          "process has no seed and chooses its own settings (by marginal "
                          "likelihood), so members would be identical and there is nothing to "
-                         "cross-validate; its spread is its posterior standard deviation. Fix: "
+                         "cross-validate; its spread is its predictive standard deviation. Fix: "
                          "train it with ensemble = 1 and no cv.")
     tr = dataset.training_rows()
     if len(tr) < 4:
