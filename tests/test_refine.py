@@ -388,3 +388,30 @@ def test_refine_with_a_corridor_makes_every_edge_cell_of_a_fresh_corridor_hold(a
     with pytest.raises(ValueError, match="expected at least 2 of each"):
         refine(base, ToyOracle(), [15.0], corridor=([10.0], [0.0, 90.0]), progress=False,
                say=None)
+
+
+@pytest.mark.slow  # three refines with a corridor each: about 11 s
+def test_a_corridor_refine_resumes_without_asking_again(aircraft, tmp_path):
+    # interrupted after its first oracle batch, a corridor refine resumed from the checkpoint asks
+    # only for the rows that had not come back, and ends where an uninterrupted run ends
+    grid = ([0.0, 15.0, 30.0, 45.0], [0.0, 30.0, 60.0, 90.0])
+    kw = dict(budget=40, corridor=grid, corridor_hover_rotors=False, progress=False, say=None)
+
+    class Interrupt(ToyOracle):
+        def __call__(self, x):
+            if self.calls == 1:
+                raise KeyboardInterrupt
+            return super().__call__(x)
+
+    first = Interrupt()
+    with pytest.raises(KeyboardInterrupt):
+        refine(base_model(aircraft), first, [15.0, 30.0], folder=tmp_path, **kw)
+    asked = len(load_checkpoint(tmp_path)[0])
+    assert asked == first.rows > 0
+    second = ToyOracle()
+    res = refine(base_model(aircraft), second, [15.0, 30.0], folder=tmp_path, resume=True, **kw)
+    full = ToyOracle()
+    ref = refine(base_model(aircraft), full, [15.0, 30.0], **kw)
+    assert res.status == ref.status and res.corridor.state == ref.corridor.state
+    assert second.rows == full.rows - asked
+    np.testing.assert_array_equal(res.rows.inputs, ref.rows.inputs)
