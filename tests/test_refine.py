@@ -90,14 +90,21 @@ def test_refine_makes_every_trim_hold_on_the_oracle(aircraft, tmp_path):
     assert list(rd) == list(res.row_round)
 
 
-def test_resume_asks_the_oracle_for_nothing_it_already_answered(aircraft, tmp_path):
-    class Interrupt(ToyOracle):
-        def __call__(self, x):
-            if self.calls == 2:
-                raise KeyboardInterrupt
-            return super().__call__(x)
+class Interrupted(ToyOracle):
+    """The toy truth, interrupted (Ctrl-C) when asked for its batch number ``at`` (from 0)."""
 
-    first = Interrupt()
+    def __init__(self, at):
+        super().__init__()
+        self.at = at
+
+    def __call__(self, x):
+        if self.calls == self.at:
+            raise KeyboardInterrupt
+        return super().__call__(x)
+
+
+def test_resume_asks_the_oracle_for_nothing_it_already_answered(aircraft, tmp_path):
+    first = Interrupted(2)
     with pytest.raises(KeyboardInterrupt):
         refine(base_model(aircraft), first, SPEEDS, budget=30, folder=tmp_path,
                progress=False, say=None)
@@ -397,13 +404,7 @@ def test_a_corridor_refine_resumes_without_asking_again(aircraft, tmp_path):
     grid = ([0.0, 15.0, 30.0, 45.0], [0.0, 30.0, 60.0, 90.0])
     kw = dict(budget=40, corridor=grid, corridor_hover_rotors=False, progress=False, say=None)
 
-    class Interrupt(ToyOracle):
-        def __call__(self, x):
-            if self.calls == 1:
-                raise KeyboardInterrupt
-            return super().__call__(x)
-
-    first = Interrupt()
+    first = Interrupted(1)
     with pytest.raises(KeyboardInterrupt):
         refine(base_model(aircraft), first, [15.0, 30.0], folder=tmp_path, **kw)
     asked = len(load_checkpoint(tmp_path)[0])
