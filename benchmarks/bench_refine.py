@@ -20,9 +20,10 @@ rows refine used and at those multiples, its trims verified the same way; the ta
 more rows it needs for as many trims that hold.
 
 ``--transition V`` also refines the minimum-energy transition to V m/s (``refine(...,
-transition=V)``, 20 nodes, its rows from the same budget) and checks a 40-node schedule of the
-model before and after refine node by node on the reference model (``verify_schedule``; issue
-12's target: force residuals below 2 % of W at every node).
+transition=V)``, ``--transition-nodes`` nodes, default 20, its rows from the same budget) and
+checks a schedule of ``--check-nodes`` nodes (default 40) of the model before and after refine
+node by node on the reference model (``verify_schedule``; issue 12's target: force residuals
+below 2 % of W at every node). ``--max-rounds`` caps refine's rounds.
 
 ``--truth`` also trims the reference model itself through the CasADi bridge at each speed (9-130 s
 a point on one core; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
@@ -148,18 +149,20 @@ def lhs_baseline(model, ds, oracle, speeds, sizes, seed, tol, ptol):
 
 def schedule_check(model, oracle, v_final, nodes=40):
     """A minimum-energy transition of ``model`` to ``v_final``, each node re-evaluated on the
-    oracle: (status, worst node residual as a fraction of W and W c, worst power error, nodes)."""
+    oracle: (status, worst node residual as a fraction of W and W c, worst power error, nodes
+    answered, nodes within 2 %)."""
     sched = trim.transition(model, v_final=v_final, nodes=nodes, progress=False)
     if not len(np.asarray(sched.inputs)):
-        return sched.status, math.nan, math.nan, 0
+        return sched.status, math.nan, math.nan, 0, 0
     ver = verify_schedule(model, sched, oracle, tol=0.02, power_tol=0.05)
     ok = [p for p in ver.points if math.isfinite(p.worst)]  # nodes the oracle answered
     worst = max((p.worst for p in ok), default=math.nan)
     perr = max((abs(p.power_error) for p in ok), default=math.nan)
-    return sched.status, worst, perr, len(ok)
+    return sched.status, worst, perr, len(ok), sum(p.worst <= 0.02 for p in ok)
 
 
-def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="piml-a"):
+def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="piml-a",
+        transition_nodes=20, check_nodes=40, max_rounds=None):
     """Train, verify, refine and verify again one (dataset, seed, budget), then the Latin-
     hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line.
     With ``v_transition``, refine the transition to that speed too, and check a schedule node by
@@ -179,6 +182,8 @@ def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="pi
     t0 = time.perf_counter()
     res = refine(model, oracle, speeds, dataset=ds, budget=budget, tol=tol, power_tol=ptol,
                  around=around, explore=explore, transition=v_transition, progress=False,
+                 transition_nodes=transition_nodes,
+                 **({"max_rounds": max_rounds} if max_rounds else {}),
                  say=lambda m: print("  " + m, file=sys.stderr))
     t_ref = time.perf_counter() - t0
     after = verify_trims(res.model, [trim.solve_trim(res.model, v) for v in speeds], oracle,
@@ -188,7 +193,8 @@ def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="pi
     sched = []
     if v_transition is not None:
         t0 = time.perf_counter()
-        sched = [schedule_check(m, oracle, v_transition) for m in (model, res.model)]
+        sched = [schedule_check(m, oracle, v_transition, check_nodes)
+                 for m in (model, res.model)]
         print(f"  transition checks: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     lhs = []
     if lhs_sizes:
@@ -219,16 +225,22 @@ def main():
     ap.add_argument("--lhs", default="1,2,4", help="Latin-hypercube baseline sizes, multiples "
                     "of the budget ('' for none)")
     ap.add_argument("--transition", type=float, default=None, metavar="V",
-                    help="refine the minimum-energy transition to V m/s too (20 nodes, the "
-                    "rows come out of the same budget), and check a 40-node schedule node by "
-                    "node on the reference model, before and after")
+                    help="refine the minimum-energy transition to V m/s too (the rows come "
+                    "out of the same budget), and check a schedule node by node on the "
+                    "reference model, before and after")
+    ap.add_argument("--transition-nodes", type=int, default=20,
+                    help="nodes of the schedule refine solves each round (default 20)")
+    ap.add_argument("--check-nodes", type=int, default=40,
+                    help="nodes of the schedule checked on the reference model (default 40)")
+    ap.add_argument("--max-rounds", type=int, default=None, help="refine's rounds at most")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     speeds = [float(v) for v in args.speeds.split(",")]
     lhs_sizes = [int(v) for v in args.lhs.split(",") if v.strip()]
     if args.one:
         return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes,
-                   args.transition, args.kind)
+                   args.transition, args.kind, args.transition_nodes, args.check_nodes,
+                   args.max_rounds)
     tol, ptol = 0.01, 0.03
     rows, tables, finals, lhs_rows = [], [], [], []
     for name in args.data.split(","):
@@ -240,7 +252,10 @@ def main():
                    args.speeds, "--around", str(args.around), "--lhs", args.lhs,
                    "--kind", args.kind] + (
                        ["--no-explore"] if args.no_explore else []) + (
-                       ["--transition", str(args.transition)] if args.transition else [])
+                       ["--transition", str(args.transition), "--transition-nodes",
+                        str(args.transition_nodes), "--check-nodes", str(args.check_nodes)]
+                       if args.transition else []) + (
+                       ["--max-rounds", str(args.max_rounds)] if args.max_rounds else [])
             out = subprocess.run(cmd, capture_output=True, text=True)
             line = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
             if out.returncode or not line:
@@ -253,10 +268,11 @@ def main():
             lhs_rows.append((name, seed, r["row"][7], r["row"][9], r["lhs"]))
             tables.append(f"{name}, seed {seed}, after refine\n" + r["table"])
             finals.append((name, seed, r["after"]))
-            for label, (st, worst, perr, n_nodes) in zip(("before", "after"), r["sched"]):
+            for label, (st, worst, perr, n_nodes, n_hold) in zip(("before", "after"),
+                                                                 r["sched"]):
                 print(f"  transition to {args.transition:g} m/s, {label} refine: {st}; worst node "
                       f"residual on the reference {100 * worst:.2f} % of W (W c), power error "
-                      f"{100 * perr:.1f} % ({n_nodes} nodes)", flush=True)
+                      f"{100 * perr:.1f} %; {n_hold} of {n_nodes} nodes within 2 %", flush=True)
     n = len(speeds)
     print(f"\ntrims at {args.speeds} m/s on the reference model: hold = within {100 * tol:g} % "
           f"of W (and W c) and power within {100 * ptol:g} %; residual and power error are the "

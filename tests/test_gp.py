@@ -144,3 +144,17 @@ def test_a_lowfi_gp_of_more_rows_than_it_takes_is_refused_before_any_work():
     with pytest.raises(InputError, match=f"{n} training rows; it takes at most {MAX_ROWS}"):
         train(SurrogateConfig(kind="lowfi-gp", outputs=("CL", "CD", "Cm", "power")),
               np.zeros((n, 8)), np.zeros((n, 4)), progress=False)
+
+
+def test_train_refuses_network_options_for_a_lowfi_gp_and_writes_nothing(tmp_path, capsys):
+    """--steps, --width, --seed and the like set how a network trains; a Gaussian process
+    would ignore them silently, so the command names them and stops before any work."""
+    from vtol_aero.cli import main
+
+    out = tmp_path / "gp"
+    code = main(["train", "--model", "lowfi-gp", "--data", "paper", "--out", str(out),
+                 "--steps", "300", "--width", "32", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--steps 300" in err and "--width 32" in err and "Fix:" in err
+    assert not out.exists()

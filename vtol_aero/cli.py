@@ -76,7 +76,9 @@ EPILOG_TRAIN = """examples:
   vtol-aero train --model piml-b --data paper --out models/piml-b --ensemble 3
   vtol-aero train --model lowfi-gp --data trim --out models/lowfi-gp
 ('paper' and 'trim' name the bundled synthetic datasets; lowfi-gp: the physics plus a
- Gaussian-process discrepancy per output, no network, no seed: docs/surrogates.md)
+ Gaussian-process discrepancy per output, no network, no seed: docs/surrogates.md; it and
+ lowfi refuse the network options --steps, --pretrain-steps, --learning-rate, --seed, --width,
+ --depth, --activation and --time-budget rather than ignore them)
 """
 
 EPILOG_EVALUATE_MODEL = """examples:
@@ -377,6 +379,19 @@ def cmd_data_check(args) -> int:
     return 0
 
 
+# kinds with no network: the options below would be silently ignored, so they are refused
+NO_NETWORK = ("lowfi-gp", "lowfi")
+# train's options that only a network uses, and their defaults (argparse's, below)
+NETWORK_OPTIONS = {"steps": 2000, "pretrain_steps": None, "learning_rate": 3e-3, "seed": 0,
+                   "width": None, "depth": None, "activation": "tanh", "time_budget": None}
+
+
+def _network_options(args) -> list[str]:
+    """The network-only options of ``train`` given other values than their defaults."""
+    return [f"--{k.replace('_', '-')} {getattr(args, k)}" for k, d in NETWORK_OPTIONS.items()
+            if getattr(args, k) != d]
+
+
 def cmd_train(args) -> int:
     from .data import load_dataset
     from .surrogates import SurrogateConfig
@@ -389,6 +404,16 @@ def cmd_train(args) -> int:
     if args.pretrain_steps is not None and args.pretrain_steps < 0:
         raise InputError(f"--pretrain-steps {args.pretrain_steps}: expected 0 or more (0: "
                          "PIML-A's transfer network starts untrained, not at the physics).")
+    if args.model in NO_NETWORK:
+        given = _network_options(args)
+        if given:
+            raise InputError(
+                f"train --model {args.model} with {', '.join(given)}: "
+                + ("those set how a network trains, and a Gaussian process has none (it chooses "
+                   "its lengths and noise by marginal likelihood and draws nothing at random)."
+                   if args.model == "lowfi-gp" else
+                   "those set how a network trains, and the bare physics has none.")
+                + " Fix: leave them out, or train --model piml-a, piml-b or ann.")
     check_outputs([args.out], force=args.force, folders=True)  # before minutes of training
     ds = load_dataset(args.data)
     outputs = tuple(args.outputs.split(",")) if args.outputs else ds.output_names
@@ -1068,16 +1093,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inplane-force", action="store_true",
                    help="physics with the rotors' in-plane force (recorded in the model)")
     p.add_argument("--outputs", default=None, help="comma-separated outputs (default: all)")
-    p.add_argument("--steps", type=int, default=2000)
+    # (the network-only options' defaults are NETWORK_OPTIONS's: lowfi-gp and lowfi refuse others)
+    p.add_argument("--steps", type=int, default=NETWORK_OPTIONS["steps"])
     p.add_argument("--pretrain-steps", type=int, default=None,
                    help="PIML-A: steps that fit the transfer network to the physics' induced "
                         "velocities before training (default 1500)")
-    p.add_argument("--learning-rate", type=float, default=3e-3)
+    p.add_argument("--learning-rate", type=float, default=NETWORK_OPTIONS["learning_rate"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ensemble", type=int, default=1, help="members (seeds seed, seed+1, ...)")
     p.add_argument("--width", type=int, default=None, help="hidden width (paper's default)")
     p.add_argument("--depth", type=int, default=None, help="hidden layers (paper's default)")
-    p.add_argument("--activation", default="tanh")
+    p.add_argument("--activation", default=NETWORK_OPTIONS["activation"])
     p.add_argument("--time-budget", type=float, default=None, help="seconds per member")
     p.add_argument("--cv", type=int, default=0, metavar="K",
                    help="choose width and regularisation by K-fold cross-validation on the "
