@@ -158,6 +158,43 @@ def test_refine_with_a_transition_makes_every_node_of_a_fresh_schedule_hold(airc
         refine(base, ToyOracle(), [15.0], transition=v_final, transition_nodes=2)
 
 
+def test_a_verification_carries_to_a_moved_trim_exactly_when_the_truth_still_holds(aircraft):
+    """Where the oracle differs from the model by a constant, the first-order estimate of
+    ``_carries`` is exact: it must say "still holds" exactly when the oracle's own residuals at
+    the moved point (computed here directly) are within the tolerance, and never beyond CARRY."""
+    from types import SimpleNamespace
+
+    from trim.refine import CARRY, _carries
+    from trim.trim_point import mass_properties, trim_residuals
+    from trim.verify import force_residuals
+
+    model = base_model(aircraft)
+    mp = mass_properties(aircraft)
+    x0 = np.asarray(trim.solve_trim(model, 30.0).inputs, dtype=float)
+    y0 = np.array([model.outputs_at(x0)[k] for k in OUT])
+    offset = np.array([0.004, 0.0, 0.0, 0.0])  # a constant lift error of the model
+
+    def truth(x):  # the oracle's worst residual, from its outputs at x
+        y = np.array([model.outputs_at(x)[k] for k in OUT]) + offset
+        return max(abs(v) for v in force_residuals(
+            trim_residuals(aircraft, dict(zip(OUT, y)), x, 0.0, mp)).values())
+
+    rows = SimpleNamespace(x=x0[None, :], y=(y0 + offset)[None, :])
+    assert 0.002 < truth(x0) < 0.01  # the verified row holds within 1 %
+    width = BOX["alpha_deg"][1] - BOX["alpha_deg"][0]
+    seen = set()
+    for d_box in (-0.009, -0.004, -0.001, 0.001, 0.004, 0.009):
+        x = x0.copy()
+        x[1] += d_box * width
+        verdict = _carries(model, x, 0, rows, OUT, aircraft, mp, 0.01, 0.03)
+        assert verdict == (truth(x) <= 0.01), (d_box, truth(x))
+        seen.add(verdict)
+    assert seen == {True, False}  # the moves above span both answers
+    x = x0.copy()
+    x[1] += 1.5 * CARRY * width  # too far for a first-order estimate, whatever it says
+    assert not _carries(model, x, 0, rows, OUT, aircraft, mp, 1.0, 1.0)
+
+
 def test_discrepancy_interpolates_its_rows_and_is_zero_beyond_its_speed_support():
     rng = np.random.default_rng(3)
     lo = np.array([v[0] for v in BOX.values()])

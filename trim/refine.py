@@ -20,7 +20,9 @@ Each round of :func:`refine`
 4. fits the discrepancy (:mod:`vtol_aero.discrepancy`: oracle minus base at every usable refine
    row but the verifying ones) and re-solves the speeds that hold: one whose trim moved by more
    than ``MOVED`` box-widths from its verified point (or that another start now beats) is open
-   again.
+   again, unless it moved at most ``CARRY`` box-widths and the oracle's residuals and power there,
+   estimated to first order (its answer at the verified row plus the model's own change between
+   the two points), are still within the tolerances.
 
 A speed where the model finds no trim is *infeasible* once the oracle, at the model's closest
 point, agrees with the model's residuals and power there within the tolerances: both say no
@@ -70,7 +72,9 @@ __all__ = ["refine", "speed_support_default", "output_scales", "RefineResult", "
            "plot_refine", "CHECKPOINT"]
 
 CHECKPOINT = "oracle_rows.csv"
-MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again
+MOVED = 2e-5  # [box widths] a verified trim that moves further than this is checked again,
+# unless it moved at most CARRY and its verification carries to the new point (_carries)
+CARRY = 0.01
 RADIUS = (0.01, 0.1, 0.5)  # trust-region half-width: smallest, initial, largest [box widths]
 MAX_ORACLE_FAILURES = 3  # per speed, before it is given up as "oracle failed"
 NODE_MARGIN = 0.5  # a schedule holds when its fresh nodes hold within this fraction of the tol
@@ -436,6 +440,26 @@ def _distance(model: TrimModel, a, b) -> float:
     return float(np.max(np.abs((np.asarray(a) - np.asarray(b)) / w)))
 
 
+def _carries(model: TrimModel, x_new, i: int, rows: _Rows, names, aircraft, mp, tol: float,
+             power_tol: float) -> bool:
+    """Whether the oracle's answer at row ``i`` (a verified trim) still verifies the model's trim
+    after a refit moved it to ``x_new``, by at most ``CARRY`` box-widths: the oracle's residuals
+    and power at ``x_new`` estimated to first order, as its values at the row plus the model's
+    change between the two points, must be within ``tol`` and ``power_tol``. The row itself
+    stays out of the correction, so the model's change is its own prediction, not a fit to it."""
+    x_old = rows.x[i]
+    if _distance(model, x_new, x_old) > CARRY:
+        return False
+    o = dict(zip(names, rows.y[i]))
+    m_old, m_new = model.outputs_at(x_old), model.outputs_at(x_new)
+    r_o, r_old, r_new = (force_residuals(trim_residuals(aircraft, y, x, 0.0, mp)) for y, x in
+                         ((o, x_old), (m_old, x_old), (m_new, x_new)))
+    worst = max(abs(r_o[k] + r_new[k] - r_old[k]) for k in r_o)
+    p_est = o["power"] + m_new["power"] - m_old["power"]
+    perr = (m_new["power"] - p_est) / max(abs(p_est), 1e-9)
+    return worst <= tol and abs(perr) <= power_tol
+
+
 def speed_support_default(speeds, width) -> float:
     """How far along speed [m/s] a refine row reaches by default: 0.9 x the smallest spacing of
     ``speeds`` (a row at one speed cannot move another speed's trim), or a tenth of the box's
@@ -619,7 +643,10 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
             nodes = _schedule_plan(sched, current, rows, width, rnd)
         cells = []
         if ctrack is not None and ctrack.state == "open":
-            cells = _corridor_plan(ctrack, current, rows, width, rnd)
+            cells = _corridor_plan(ctrack, current, rows, width, rnd,
+                                   lambda x, i, m=current: _carries(
+                                       m, x, i, rows, names, model.aircraft, mp, tol,
+                                       power_tol))
         plan = (plan + nodes + cells + extra)[:left]
         if not plan:
             continue
@@ -688,9 +715,17 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                 continue
             r = solve_trim(current, t.speed)
             t.result = r
-            if not r.ok or _distance(current, r.inputs, rows.x[t.verified]) > MOVED:
-                t.state, t.verified, reopened = "open", None, True
-                t.message = f"reopened in round {rnd}: the refit moved its trim"
+            d = _distance(current, r.inputs, rows.x[t.verified]) if r.ok else math.inf
+            if d <= MOVED:
+                continue
+            if _carries(current, r.inputs, t.verified, rows, names, model.aircraft, mp, tol,
+                        power_tol):
+                t.message = (f"holds (the refit of round {rnd} moved its trim {d:.2g} "
+                             "box-widths from the row that verified it; first-order estimate "
+                             "within the tolerances)")
+                continue
+            t.state, t.verified, reopened = "open", None, True
+            t.message = f"reopened in round {rnd}: the refit moved its trim"
         if reopened:  # their rows are ordinary data now
             current, _ = fit()
         rads = [t.radius for t in tracks if t.state == "open"]
@@ -836,9 +871,11 @@ def _score_nodes(sched: ScheduleTrack, model: TrimModel, rows: _Rows, asked, nam
                              asked) else ""))
 
 
-def _corridor_plan(ct: CorridorTrack, model: TrimModel, rows: _Rows, width, rnd: int) -> list:
+def _corridor_plan(ct: CorridorTrack, model: TrimModel, rows: _Rows, width, rnd: int,
+                   carries=None) -> list:
     """Compute the model's corridor, keep the verified cells that are still on its edge at the
-    state they were verified at, and plan oracle rows at up to ``ct.rows`` of the others."""
+    state they were verified at (or whose verification ``carries(x, row)`` to where the cell's
+    trim moved), and plan oracle rows at up to ``ct.rows`` of the others."""
     from .corridor_map import corridor
     from .verify import cell_inputs, corridor_cells
 
@@ -848,7 +885,8 @@ def _corridor_plan(ct: CorridorTrack, model: TrimModel, rows: _Rows, width, rnd:
     edge = corridor_cells(corr, "edge")
     xs = {c: cell_inputs(corr, *c) for c in edge}
     ct.verified = {c: i for c, i in ct.verified.items()
-                   if c in xs and _distance(model, xs[c], rows.x[i]) <= MOVED}
+                   if c in xs and (_distance(model, xs[c], rows.x[i]) <= MOVED
+                                   or (carries is not None and carries(xs[c], i)))}
     todo = [c for c in edge if c not in ct.verified and c not in ct.unanswered]
     if not todo:
         if not edge:
