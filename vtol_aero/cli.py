@@ -122,6 +122,8 @@ EPILOG_TRANSITION = """examples:
   vtol-aero transition --model models/piml-a --final-speed 35 --nodes 60 --objective energy
   vtol-aero transition --objective time --max-accel-g 0.25 -o fast.png
   vtol-aero transition --model models/piml-a --corridor corridor.csv -o transition.png
+  vtol-aero transition --model refined/model --nodes 40 --verify reference -o transition.png
+(exit status 1 when IPOPT did not finish, or with --verify when a node does not hold on the oracle)
 """
 
 EPILOG_VERIFY = """examples:
@@ -874,7 +876,8 @@ def cmd_transition(args) -> int:
                   f"{s['worst_power_error']:.3g}")
         if len(res.time):
             _say(args, f"wrote {args.output} and {csv_path} (solve {res.solve_time_s:.0f} s)")
-    return 0 if res.ok else 1
+    # as corridor --verify and verify: a node that does not hold on the oracle fails the command
+    return 0 if res.ok and (ver is None or ver.holds or not ver.points) else 1
 
 
 def _oracle(args):
