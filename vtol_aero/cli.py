@@ -140,6 +140,10 @@ EPILOG_REFINE = """examples:
   vtol-aero refine --model models/piml-a --data trim --out refined --resume   # after Ctrl-C
   vtol-aero refine --model m --data mine.csv --oracle "python my_cfd.py" --budget 20 --out r
   vtol-aero refine --model models/lowfi-gp --data trim --corridor --budget 80 --out refined
+  vtol-aero refine --model models/lowfi-gp --data trim --transition 35 --transition-nodes 40 \\
+      --budget 200 --max-rounds 25 --out refined
+  vtol-aero transition --model refined/model --nodes 40 --guess ramp --verify reference
+  (the loop's schedules start from the ramp guess: check that one; docs/refine.md)
 Each round trims the model at the open speeds (inside a trust region), asks the oracle there in
 one batch (checkpointed to OUT/oracle_rows.csv as it returns) and fits a local correction; it
 stops when every trim (and, asked for, every schedule node and corridor edge cell) holds (exit
