@@ -123,3 +123,38 @@ def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys,
     assert math.isfinite(p.power_error)
     ver.to_csv(tmp_path / "v.csv")
     assert (tmp_path / "v.csv").read_text().splitlines()[1].startswith("lowfi,trim,35,")
+
+
+@pytest.mark.slow
+def test_transition_verify_exits_1_exactly_when_a_node_fails_on_the_oracle(tmp_path, capsys,
+                                                                           monkeypatch):
+    """The low-fidelity model's schedule checked on the low-fidelity model itself (every node
+    holds: exit 0) and on the same model with CL raised by 0.2 on q_ref (a lift error far beyond
+    2 % of W at every node but hover: exit 1), as `corridor --verify` and `verify` do."""
+    from vtol_aero.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    oracle = tmp_path / "lowfi_oracle.py"
+    oracle.write_text(
+        "import sys, numpy as np\n"
+        "import vtol_aero\n"
+        "from vtol_aero.paper import paper_function\n"
+        "f = paper_function(vtol_aero.LowFidelityModel())\n"
+        "dcl, inputs, outputs = float(sys.argv[1]), sys.argv[2], sys.argv[3]\n"
+        "rows = np.loadtxt(inputs, delimiter=',', comments='#', skiprows=2, ndmin=2)\n"
+        "with open(outputs, 'w') as fh:\n"
+        "    fh.write('CL,CD,CY,Cl,Cm,Cn,power\\n')\n"
+        "    for r in rows:\n"
+        "        y = np.array(f(r), dtype=float); y[0] += dcl\n"
+        "        fh.write(','.join(repr(float(v)) for v in y) + '\\n')\n")
+    codes = {}
+    for dcl in ("0", "0.2"):
+        codes[dcl] = main(["transition", "--final-speed", "20", "--nodes", "8", "--guess",
+                           "ramp", "--verify", f"{sys.executable} {oracle} {dcl}", "--json",
+                           "-o", str(tmp_path / f"tr{dcl}.png")])
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["status"] == "optimal", doc["message"]
+        ver = doc["verification"]
+        codes[dcl] = (codes[dcl], ver["holds"])
+    assert codes["0"] == (0, True)
+    assert codes["0.2"] == (1, False)
