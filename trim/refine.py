@@ -26,7 +26,8 @@ Each round of :func:`refine`
 
 A speed where the model finds no trim is *infeasible* once the oracle, at the model's closest
 point, agrees with the model's residuals and power there within the tolerances: both say no
-trim. A state where the oracle cannot give an answer (not converged) is not asked again; after
+trim. It is re-solved after every refit, and open again if the refitted model trims there. A
+state where the oracle cannot give an answer (not converged) is not asked again; after
 ``MAX_ORACLE_FAILURES`` rounds without an answer at the model's trim a speed is given up as
 ``oracle failed``, named. The loop stops
 when every speed holds or is infeasible on both (``converged``), when every speed is settled but
@@ -711,6 +712,12 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         current, _ = fit()
         reopened = False
         for t in tracks:  # a verified trim must still be the model's trim
+            if t.state == "infeasible":  # and "no trim on both" must still be the model's verdict
+                r = solve_trim(current, t.speed)
+                if r.ok:
+                    t.result, t.state = r, "open"
+                    t.message = f"reopened in round {rnd}: the refit model trims here"
+                continue
             if t.state != "holds":
                 continue
             r = solve_trim(current, t.speed)
