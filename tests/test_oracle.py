@@ -79,6 +79,25 @@ def test_the_example_oracle_equals_the_reference_oracle(reference):
     np.testing.assert_allclose(a.outputs[ok], b.outputs[ok], rtol=1e-8, atol=1e-12)
 
 
+def _lowfi_oracle(folder):
+    """An external oracle command's script: the low-fidelity model itself, with its CL raised by
+    the command's first argument (``python lowfi_oracle.py DCL INPUTS OUTPUTS``; 0: exact)."""
+    oracle = folder / "lowfi_oracle.py"
+    oracle.write_text(
+        "import sys, numpy as np\n"
+        "import vtol_aero\n"
+        "from vtol_aero.paper import paper_function\n"
+        "f = paper_function(vtol_aero.LowFidelityModel())\n"
+        "dcl, inputs, outputs = float(sys.argv[1]), sys.argv[2], sys.argv[3]\n"
+        "rows = np.loadtxt(inputs, delimiter=',', comments='#', skiprows=2, ndmin=2)\n"
+        "with open(outputs, 'w') as fh:\n"
+        "    fh.write('CL,CD,CY,Cl,Cm,Cn,power\\n')\n"
+        "    for r in rows:\n"
+        "        y = np.array(f(r), dtype=float); y[0] += dcl\n"
+        "        fh.write(','.join(repr(float(v)) for v in y) + '\\n')\n")
+    return oracle
+
+
 @pytest.mark.slow
 def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys, reference,
                                                                monkeypatch):
@@ -89,19 +108,9 @@ def test_verify_residuals_are_the_trim_equations_on_the_oracle(tmp_path, capsys,
     from vtol_aero.cli import main
 
     monkeypatch.chdir(tmp_path)
-    oracle = tmp_path / "lowfi_oracle.py"
-    oracle.write_text(
-        "import sys, numpy as np\n"
-        "import vtol_aero\n"
-        "from vtol_aero.paper import paper_function\n"
-        "f = paper_function(vtol_aero.LowFidelityModel())\n"
-        "rows = np.loadtxt(sys.argv[1], delimiter=',', comments='#', skiprows=2, ndmin=2)\n"
-        "with open(sys.argv[2], 'w') as fh:\n"
-        "    fh.write('CL,CD,CY,Cl,Cm,Cn,power\\n')\n"
-        "    for r in rows:\n"
-        "        fh.write(','.join(repr(float(v)) for v in f(r)) + '\\n')\n")
+    oracle = _lowfi_oracle(tmp_path)
     code = main(["verify", "--model", "lowfi", "--speed", "20,35", "--oracle",
-                 f"{sys.executable} {oracle}", "--json", "--quiet"])
+                 f"{sys.executable} {oracle} 0", "--json", "--quiet"])
     doc = json.loads(capsys.readouterr().out)
     assert code == 0 and doc["holds"]
     for p in doc["points"]:
@@ -134,19 +143,7 @@ def test_transition_verify_exits_1_exactly_when_a_node_fails_on_the_oracle(tmp_p
     from vtol_aero.cli import main
 
     monkeypatch.chdir(tmp_path)
-    oracle = tmp_path / "lowfi_oracle.py"
-    oracle.write_text(
-        "import sys, numpy as np\n"
-        "import vtol_aero\n"
-        "from vtol_aero.paper import paper_function\n"
-        "f = paper_function(vtol_aero.LowFidelityModel())\n"
-        "dcl, inputs, outputs = float(sys.argv[1]), sys.argv[2], sys.argv[3]\n"
-        "rows = np.loadtxt(inputs, delimiter=',', comments='#', skiprows=2, ndmin=2)\n"
-        "with open(outputs, 'w') as fh:\n"
-        "    fh.write('CL,CD,CY,Cl,Cm,Cn,power\\n')\n"
-        "    for r in rows:\n"
-        "        y = np.array(f(r), dtype=float); y[0] += dcl\n"
-        "        fh.write(','.join(repr(float(v)) for v in y) + '\\n')\n")
+    oracle = _lowfi_oracle(tmp_path)
     codes = {}
     for dcl in ("0", "0.2"):
         codes[dcl] = main(["transition", "--final-speed", "20", "--nodes", "8", "--guess",
