@@ -57,15 +57,17 @@ CACHE = Path(__file__).parent / ".cache" / "reference_trims.json"
 
 
 def _physics_stamp() -> str:
-    """sha256 of the default aircraft file and of every module of the vtol_aero package (more
-    than the physics: a change anywhere in it recomputes the reference trims, never too few)."""
+    """sha256 of the default aircraft file and of every module of the vtol_aero and trim
+    packages (more than the physics and the trim solver: a change anywhere in them recomputes
+    the reference trims, never too few)."""
     import hashlib
 
     import vtol_aero
 
     pkg = Path(vtol_aero.__file__).parent
     h = hashlib.sha256()
-    for f in [pkg / "data" / "default_aircraft.toml", *sorted(pkg.glob("*.py"))]:
+    for f in [pkg / "data" / "default_aircraft.toml", *sorted(pkg.glob("*.py")),
+              *sorted(Path(trim.__file__).parent.glob("*.py"))]:
         h.update(f.name.encode() + f.read_bytes())
     return h.hexdigest()
 

@@ -263,6 +263,37 @@ def test_requests_outside_the_box_or_infeasible_return_a_status(lowfi):
     assert "alpha" in r.limit
 
 
+def test_a_start_cut_short_by_the_iteration_limit_is_a_trim_exactly_where_it_trims(lowfi):
+    # IPOPT stopped at max_iter has judged nothing: the point is a trim if the trim equations,
+    # recomputed here from the model's outputs, hold within the tolerance (not proven least
+    # power: converged False), and otherwise the start failed; never "infeasible", which would
+    # claim that no trim exists (the reference model at 10 m/s had one with residuals of 1e-10
+    # after 200 iterations, and was reported to have none)
+    from trim.trim_point import trim_residuals
+    from trim.verify import force_residuals
+
+    r = solve_trim(lowfi, 30.0)
+    assert r.ok and r.converged
+    x0 = dict(zip(("alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg", "rpm_hover"),
+                  r.inputs[[1, 2, 4, 6, 7]]))
+    seen = set()
+    for k in (1, 2, 3):
+        q = solve_trim(lowfi, 30.0, x0=x0, max_iter=k)
+        res = force_residuals(trim_residuals(lowfi.aircraft, lowfi.outputs_at(q.inputs),
+                                             q.inputs, 0.0, q.mass_props))
+        trims = max(abs(v) for v in res.values()) < 1e-6
+        assert q.status == ("trimmed" if trims else "failed"), (k, q.message)
+        assert not q.converged
+        assert ("not proven" in q.message) if trims else ("none shown not to exist" in q.message)
+        assert q.to_dict()["converged"] is False
+        seen.add(q.status)
+    assert seen == {"trimmed", "failed"}  # both cases were exercised
+    with pytest.raises(ValueError, match="not converged"):
+        from trim import sensitivity
+
+        sensitivity(lowfi, solve_trim(lowfi, 30.0, x0=x0, max_iter=1), "mass")
+
+
 def test_corridor_closed_by_stall_at_low_speed_and_thrust_at_high_speed(lowfi):
     res = corridor(lowfi, [5.0, 30.0, 45.0], [0.0, 90.0], hover_rotors=False, progress=False)
     assert res.feasible[0, 1] and res.feasible[0, 2]  # wing-borne cruise at tilt 0

@@ -200,6 +200,11 @@ def sensitivity(model: TrimModel, result: TrimResult, parameter: str,
         raise ValueError(f"sensitivity: the result at {result.speed:g} m/s is "
                          f"{result.status!r}; a derivative needs a trim. Fix: pass a trimmed "
                          "result.")
+    if not result.converged:
+        raise ValueError(f"sensitivity: the trim at {result.speed:g} m/s is not converged "
+                         "(IPOPT stopped at its iteration limit), so its multipliers are not "
+                         "a KKT point's and the derivative would be wrong. Fix: solve it again "
+                         "with a larger max_iter.")
     if result.multipliers is None or result.mass_props is None:
         raise ValueError("sensitivity: the result carries no multipliers or mass properties. "
                          "Fix: pass a result of trim.solve_trim.")

@@ -41,6 +41,12 @@ ELASTIC_WEIGHTS = (100.0, 1e4)
 _SYM = ("alpha_deg", "rpm_tilt", "tilt_deg", "elevator_deg", "rpm_hover")
 _ASYM = ("alpha_deg", "rpm_star", "rpm_port", "tilt_star_deg", "tilt_port_deg", "elevator_deg",
          "rpm_hover")
+# IPOPT's statuses that end a start at a point it judges infeasible (for the elastic form, a
+# least-violation point: its optimum with residuals left). At its iteration limit or on a
+# breakdown it has judged nothing: where every start ends so, the result is "failed", not
+# "infeasible"
+_NO_TRIM = ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility",
+            "Solve_Succeeded", "Solved_To_Acceptable_Level")
 _LIMIT_NAMES = {"alpha_deg": "alpha / stall", "rpm_tilt": "tilt-rotor RPM / thrust",
                 "rpm_star": "tilt-rotor RPM / thrust", "rpm_port": "tilt-rotor RPM / thrust",
                 "elevator_deg": "elevator", "rpm_hover": "hover-rotor RPM",
@@ -69,6 +75,9 @@ class TrimResult:
     # (weight [N], reference point - cg in x and z [m]) the trim was solved for
     mass_props: tuple | None = field(default=None, repr=False)
     asymmetric: bool = field(default=False, repr=False)
+    # IPOPT's optimality test passed at this point; a trim with False satisfies the trim
+    # equations but is only the least power found (IPOPT stopped at its iteration limit)
+    converged: bool = True
 
     @property
     def ok(self) -> bool:
@@ -81,6 +90,7 @@ class TrimResult:
                 "controls": self.controls, "residuals": {k: num(v) for k, v in
                                                          self.residuals.items()},
                 "iterations": self.iterations, "time_s": self.time_s,
+                "converged": self.converged,
                 "active_bounds": self.active_bounds, "limit": self.limit}
 
 
@@ -395,7 +405,11 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         x = nlp.inputs(u, speed)
         res, out = nlp.residuals(x, flight_path_angle, mass_props)
         worst = max(abs(v) for v in res.values())
-        ok = st.get("success", False) and worst < tol
+        # a point whose residuals (recomputed by the model) are within tol is a trim, whatever
+        # IPOPT's status: one that stopped at its iteration limit on such a point has found a
+        # trim it has not proven least power (the reference model at 10 m/s: residuals 1e-10
+        # after 200 iterations, reported "infeasible" before)
+        ok = bool(worst < tol) and math.isfinite(out["power"])
         return (ok, -out["power"] if ok else -worst, u, x, res, out, st, time.perf_counter() - t0)
 
     weights = (tuple(elastic_weights or ELASTIC_WEIGHTS)) if elastic else (0.0,)
@@ -420,9 +434,11 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         tried += [attempt(start, lam, weights[0]) for start, lam in runs]
     best = None
     iters = 0
+    judged = False  # some start ended where IPOPT judges the problem infeasible (_NO_TRIM)
     local = []  # every start's trim: the other local optima (refine asks the oracle there too)
     for cand in tried:
         iters += int(cand[6].get("iter_count", 0))
+        judged |= cand[6].get("return_status") in _NO_TRIM
         if cand[0]:
             local.append((cand[3], -cand[1]))
         if best is None or (cand[0], cand[1]) > (best[0], best[1]):
@@ -434,6 +450,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         # from the least-violation point found so far
         cand = attempt(nlp.lo + nlp.width * best[2], best[6]["lam"], weight)
         iters += int(cand[6].get("iter_count", 0))
+        judged |= cand[6].get("return_status") in _NO_TRIM
         if (cand[0], cand[1]) > (best[0], best[1]) or not cand[0]:
             best = cand  # the escalated point names the limits of an infeasible cell
     t_total = time.perf_counter() - t_begin
@@ -449,24 +466,32 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                > 1e-3 for y in [x] + [o[0] for o in others]):
             others.append((xo, po))
     active, worst = _describe(nlp, u, res, fixed)
+    converged = bool(st.get("success", False))
     if ok:
         status = "trimmed"
         msg = f"trimmed: IPOPT {st.get('return_status')}; residuals below {tol:g}"
+        if not converged:
+            msg += (" (the least power found, not proven a local optimum: IPOPT stopped before "
+                    "its optimality test passed; more iterations, max_iter, may lower it)")
         limit = ""
     else:
-        status = "infeasible" if st.get("return_status") in (
-            "Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility",
-            "Solve_Succeeded", "Solved_To_Acceptable_Level",
-            "Maximum_Iterations_Exceeded") else "failed"
+        why = st.get("return_status")
         limits = sorted({_LIMIT_NAMES[a.split()[0]] for a in active})
         limit = ", ".join(limits) or "no bound active (no trim found)"
-        msg = (f"{status}: no steady flight within the trusted box (IPOPT "
-               f"{st.get('return_status')}); closest point leaves '{worst}' at "
-               f"{res[worst]:+.3g} (of weight)" + (f", with {', '.join(active)}" if active else "")
-               + ".")
+        if judged:
+            status = "infeasible"
+            msg = (f"infeasible: no steady flight within the trusted box (IPOPT {why} at the "
+                   f"closest point, which leaves '{worst}' at {res[worst]:+.3g} (of weight)"
+                   + (f", with {', '.join(active)}" if active else "") + ").")
+        else:  # every start stopped short (its iteration limit) or broke down: no verdict
+            status = "failed"
+            msg = (f"failed: IPOPT {why} at a point that leaves '{worst}' at {res[worst]:+.3g} "
+                   "(of weight)" + (f", with {', '.join(active)}" if active else "")
+                   + "; no trim found, and none shown not to exist. Fix: more iterations "
+                   "(max_iter), another start (x0), or check the model near this point.")
     return TrimResult(speed=float(speed), flight_path_angle_deg=gamma_deg, status=status,
                       message=msg, inputs=x, controls=controls_dict(model, x),
                       power_W=float(out["power"]), residuals=res, outputs=out,
                       iterations=iters, time_s=t_total, active_bounds=active, limit=limit,
                       multipliers=multipliers, alternatives=others, mass_props=mass_props,
-                      asymmetric=asymmetric)
+                      asymmetric=asymmetric, converged=converged)
