@@ -6,6 +6,7 @@
     python benchmarks/bench_refine.py --data trim --seeds 3
     python benchmarks/bench_refine.py --truth                # + the reference's own trims
     python benchmarks/bench_refine.py --data trim --budget 80 --transition 35 --lhs ''
+    python benchmarks/bench_refine.py --data trim --budget 120 --slopes 0.02 --truth --lhs ''
 
 For each dataset and training seed: train PIML-A with the defaults ``vtol-aero train`` uses, trim
 it at 0, 5, ..., 45 m/s and check the trims on the reference model (before), then run
@@ -29,6 +30,9 @@ below 2 % of W at every node). ``--max-rounds`` caps refine's rounds.
 a point on one core; cached in benchmarks/.cache/reference_trims.json) and prints the refined trims'
 power against the reference's least-power trim (in the trim data's box; the paper data's box
 holds the hover rotors at 5000 RPM, another problem, not compared).
+
+``--slopes STEP`` runs ``refine(..., slopes=STEP)``: after a trim holds, rows at its slopes along
+the trim manifold too (the fourth target's; more rows than the budget of the first target).
 """
 
 from __future__ import annotations
@@ -164,7 +168,7 @@ def schedule_check(model, oracle, v_final, nodes=40):
 
 
 def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="piml-a",
-        transition_nodes=20, check_nodes=40, max_rounds=None):
+        transition_nodes=20, check_nodes=40, max_rounds=None, slopes=0.0):
     """Train, verify, refine and verify again one (dataset, seed, budget), then the Latin-
     hypercube baseline at ``lhs_sizes`` x the budget (and at the rows refine used); a JSON line.
     With ``v_transition``, refine the transition to that speed too, and check a schedule node by
@@ -184,6 +188,7 @@ def one(case, speeds, around, explore, lhs_sizes=(), v_transition=None, kind="pi
     t0 = time.perf_counter()
     res = refine(model, oracle, speeds, dataset=ds, budget=budget, tol=tol, power_tol=ptol,
                  around=around, explore=explore, transition=v_transition, progress=False,
+                 slopes=slopes,
                  transition_nodes=transition_nodes,
                  **({"max_rounds": max_rounds} if max_rounds else {}),
                  say=lambda m: print("  " + m, file=sys.stderr))
@@ -235,6 +240,8 @@ def main():
     ap.add_argument("--check-nodes", type=int, default=40,
                     help="nodes of the schedule checked on the reference model (default 40)")
     ap.add_argument("--max-rounds", type=int, default=None, help="refine's rounds at most")
+    ap.add_argument("--slopes", type=float, default=0.0, metavar="STEP",
+                    help="refine(slopes=STEP): also ask at the verified trims' slopes")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     speeds = [float(v) for v in args.speeds.split(",")]
@@ -242,7 +249,7 @@ def main():
     if args.one:
         return one(args.one, speeds, args.around, not args.no_explore, lhs_sizes,
                    args.transition, args.kind, args.transition_nodes, args.check_nodes,
-                   args.max_rounds)
+                   args.max_rounds, args.slopes)
     tol, ptol = 0.01, 0.03
     rows, tables, finals, lhs_rows = [], [], [], []
     for name in args.data.split(","):
@@ -252,7 +259,7 @@ def main():
             # 1000 memory maps for PIML-A), and a process has at most vm.max_map_count (65530)
             cmd = [sys.executable, __file__, "--one", f"{name},{seed},{budget}", "--speeds",
                    args.speeds, "--around", str(args.around), "--lhs", args.lhs,
-                   "--kind", args.kind] + (
+                   "--kind", args.kind, "--slopes", str(args.slopes)] + (
                        ["--no-explore"] if args.no_explore else []) + (
                        ["--transition", str(args.transition), "--transition-nodes",
                         str(args.transition_nodes), "--check-nodes", str(args.check_nodes)]

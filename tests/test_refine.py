@@ -195,6 +195,52 @@ def test_a_verification_carries_to_a_moved_trim_exactly_when_the_truth_still_hol
     assert not _carries(model, x, 0, rows, OUT, aircraft, mp, 1.0, 1.0)
 
 
+def _valley(f, depth=0.01):
+    """``f`` with a drag valley in the hover rotors' speed: CD lower by up to ``depth`` (at 300
+    RPM), as the reference model's stopped-rotor drag blend has one (docs/reference_model.md)."""
+    def g(x):
+        n = x[7] / 300.0
+        return f(x).at[1].add(-depth * n * jnp.exp(1.0 - n))
+    return g
+
+
+class ValleyOracle(ToyOracle):
+    name = "toy truth with a drag valley"
+
+    def __init__(self):
+        super().__init__()
+        self.f = jax.jit(jax.vmap(_valley(toy(**TRUTH))))
+
+
+@pytest.mark.slow  # two refines and their checks: about 10 s
+def test_slopes_make_the_refined_trims_least_power_on_the_oracle_too(aircraft):
+    # the oracle's least-power trims, from trimming the oracle's own function directly: at 45 m/s
+    # they spin the hover rotors slowly (the valley), where the base model keeps them still
+    speeds = [15.0, 30.0, 45.0]
+    truth = trim.TrimModel("truth", _valley(toy(**TRUTH)), OUT, dict(BOX), aircraft)
+    best = {v: trim.solve_trim(truth, v) for v in speeds}
+    assert all(r.ok for r in best.values())
+    gaps, used = {}, {}
+    for slopes in (0.0, 0.02):
+        oracle = ValleyOracle()
+        res = refine(base_model(aircraft), oracle, speeds, budget=60, slopes=slopes,
+                     progress=False, say=None)
+        assert res.status == "converged", res.message
+        after = verify_trims(res.model, [trim.solve_trim(res.model, v) for v in speeds],
+                             ValleyOracle(), 0.01, 0.03)
+        assert after.holds, after.table()  # re-trimmed from scratch, every trim holds
+        gaps[slopes] = [p.power_oracle_W / best[v].power_W - 1
+                        for v, p in zip(speeds, after.points)]
+        assert oracle.rows == len(res.row_round) <= 60
+        used[slopes] = oracle.rows
+    # values alone make the trims hold but not least power: 45 m/s costs several per cent more
+    assert gaps[0.0][2] > 0.03
+    # the slopes' rows correct the model's slopes too: every trim within 1 % of the least power,
+    # for rows asked beside the verified trims
+    assert max(abs(g) for g in gaps[0.02]) < 0.01, gaps
+    assert used[0.02] > used[0.0]
+
+
 def test_discrepancy_interpolates_its_rows_and_is_zero_beyond_its_speed_support():
     rng = np.random.default_rng(3)
     lo = np.array([v[0] for v in BOX.values()])

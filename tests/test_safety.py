@@ -294,6 +294,7 @@ re_exp = -0.7
     (["evaluate", "--speed", "1e6", "--alpha-deg", "2", "--rpm", "tilt=6000"], "Mach"),
     (["refine", "--model", "lowfi", "--data", "trim", "--out", "r"], "model folder"),
     (["refine", "--model", ".", "--data", "trim", "--out", "r", "--budget", "0"], "--budget"),
+    (["refine", "--model", ".", "--data", "trim", "--out", "r", "--slopes", "0.9"], "--slopes"),
     (["refine", "--model", ".", "--data", "trim", "--out", "r", "--resume"], "--resume"),
 ])
 def test_bad_requests_exit_2_in_seconds(capsys, case, words):

@@ -36,6 +36,11 @@ the box), when the budget of oracle rows is spent (``budget spent``), or after `
 (``stalled``); it never raises for a failed solve or oracle row
 (the result says what failed).
 
+With ``slopes=STEP`` a speed whose trim holds is also asked, once its trim is verified (at most
+``SLOPE_ROUNDS`` times), at points STEP box-widths from it along its trim manifold, so that the
+correction matches the oracle's slopes there and not only its values (first-order consistency):
+a trim that holds is then also the oracle's least-power trim, not only one of its trims.
+
 With ``corridor=(speeds, tilts)`` each round also computes the model's transition corridor on
 that grid and asks the oracle at the cells on its edge (:class:`CorridorTrack`), until every edge
 cell of the current corridor holds as a trim.
@@ -77,6 +82,9 @@ MOVED = 2e-5  # [box widths] a verified trim that moves further than this is che
 # unless it moved at most CARRY and its verification carries to the new point (_carries)
 CARRY = 0.01
 RADIUS = (0.01, 0.1, 0.5)  # trust-region half-width: smallest, initial, largest [box widths]
+SLOPE_ROUNDS = 2  # per speed: slopes asked at most at this many of its verified trims
+MAX_ROUNDS = 12  # refine's default round limit
+MAX_ROUNDS_SLOPES = 24  # the same with slopes (each slope round reopens the trims it moves)
 MAX_ORACLE_FAILURES = 3  # per speed, before it is given up as "oracle failed"
 NODE_MARGIN = 0.5  # a schedule holds when its fresh nodes hold within this fraction of the tol
 # memory maps a round may compile into, with margin: the first fit compiles the corrected model
@@ -97,6 +105,8 @@ class SpeedTrack:
     failures: int = 0
     history: list = field(default_factory=list)  # (round, worst residual, power error, kind)
     result: TrimResult | None = None
+    sloped: int | None = None  # the verifying row whose slopes were asked (refine(slopes=))
+    slope_rounds: int = 0  # how many times they were asked
     message: str = ""
 
 
@@ -416,6 +426,73 @@ def _alternatives(model: TrimModel, speed: float, r: TrimResult) -> list:
     return keep
 
 
+def _slopes(model: TrimModel, x, aircraft, mp, step: float) -> list:
+    """Points ``step`` box-widths (in the largest control) from a trim ``x`` along each direction
+    in which a trim can move: off each trim control that sits on a box limit (into the box), and
+    along the trim equations' null space over the controls that do not, each corrected to first
+    order (the model's finite-difference Jacobian of its lift, drag and pitch residuals) so that
+    the model stays trimmed. At its least-power trim the model says none of them saves power;
+    the oracle's answers there give the correction the oracle's slopes along the trim manifold
+    (first-order consistency, Alexandrov et al. 1998), which values at the trim alone cannot, so
+    the refitted model's least-power trim moves towards the oracle's. Five controls and three
+    equations: two points a trim (three where three controls sit on limits)."""
+    x = np.asarray(x, dtype=float)
+    lo, hi = model.lo, model.hi
+    width = np.where(hi > lo, hi - lo, 1.0)
+    names = list(_SYM_IDX)
+    cols = [[i] + ([i + 1] if n in ("rpm_tilt", "tilt_deg") else []) for n, i in _SYM_IDX.items()]
+    free = [k for k, c in enumerate(cols) if all(hi[j] > lo[j] for j in c)]
+
+    def moved(u):  # u: (5,) box-width moves of the symmetric controls
+        y = x.copy()
+        for k, c in enumerate(cols):
+            for j in c:
+                y[j] = x[j] + u[k] * width[cols[k][0]]
+        return y
+
+    def res(y):
+        r = force_residuals(trim_residuals(aircraft, model.outputs_at(y), y, 0.0, mp))
+        return np.array([r["lift"], r["drag"], r["pitch"]])
+
+    first = [c[0] for c in cols]
+    pos = (x[first] - lo[first]) / width[first]
+    at_lo = [k for k in free if pos[k] < 1e-3]
+    at_hi = [k for k in free if pos[k] > 1 - 1e-3]
+    h = 1e-4
+    jac = np.zeros((3, len(names)))
+    r0 = res(x)
+    for k in free:  # one-sided into the box at a limit (a model is not asked outside it)
+        e = np.zeros(len(names))
+        e[k] = h
+        if k in at_lo:
+            jac[:, k] = (res(moved(e)) - r0) / h
+        elif k in at_hi:
+            jac[:, k] = (r0 - res(moved(-e))) / h
+        else:
+            jac[:, k] = (res(moved(e)) - res(moved(-e))) / (2 * h)
+    inner = [k for k in free if k not in at_lo and k not in at_hi]
+    dirs = []
+    ji = jac[:, inner]
+    for k in at_lo + at_hi:
+        d = np.zeros(len(names))
+        d[k] = 1.0 if k in at_lo else -1.0
+        if inner:
+            d[inner] = -np.linalg.lstsq(ji, jac[:, k] * d[k], rcond=None)[0]
+        dirs.append(d)
+    if inner:
+        _, sv, vt = np.linalg.svd(ji)
+        rank = int(np.sum(sv > 1e-8 * max(sv.max(), 1e-300)))
+        for v in vt[rank:]:
+            d = np.zeros(len(names))
+            d[inner] = v
+            dirs.append(d)
+    out = []
+    for d in dirs:
+        y = moved(step * d / np.max(np.abs(d)))
+        out.append(np.clip(y, lo, hi))
+    return out
+
+
 def _capacity(budget: int, rows: int) -> int:
     """Rows the corrected model is compiled for: the whole budget (up to 256 rows), else the
     next power of two, so a large budget compiles a few times, not every round."""
@@ -479,13 +556,13 @@ def output_scales(dataset: Dataset | None, names) -> np.ndarray:
 
 
 def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, budget: int = 40,
-           tol: float = 0.01, power_tol: float = 0.03, max_rounds: int = 12, around: int = 0,
-           explore: bool = True,
+           tol: float = 0.01, power_tol: float = 0.03, max_rounds: int | None = None,
+           around: int = 0, explore: bool = True,
            folder=None, resume: bool = False, length: float | None = None,
            speed_support: float | None = None, transition: float | None = None,
            transition_nodes: int = 20, node_rows: int = 6, node_tol: float = 0.02,
            corridor=None, corridor_rows: int = 8, corridor_hover_rotors: bool = True,
-           progress: bool = True, say=print) -> RefineResult:
+           slopes: float = 0.0, progress: bool = True, say=print) -> RefineResult:
     """Refine ``model`` (a :class:`~trim.model.TrimModel`) against ``oracle`` until its trims at
     ``speeds`` [m/s] hold within ``tol`` (of W, and of W c for the pitching moment) and
     ``power_tol`` (relative shaft power), or ``budget`` oracle rows are spent.
@@ -507,6 +584,13 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     corridor on that grid (``corridor_hover_rotors=False``: the wing-borne one), asking at up to
     ``corridor_rows`` edge cells a round (:class:`CorridorTrack`); the loop has converged only
     when every cell on the edge holds too.
+    ``slopes`` (a step in box-widths, 0: off) asks, after a speed's trim holds, at the points
+    that step away from it along its trim manifold (:func:`_slopes`: off each control on a box
+    limit, and along the trim equations' null space), at most ``SLOPE_ROUNDS`` times a speed: the
+    correction then has the oracle's slopes there as well as its values, and the refined
+    model's least-power trim moves to the oracle's (re-verified as any moved trim). Costs rows;
+    measured in docs/refine.md.
+    ``max_rounds`` defaults to ``MAX_ROUNDS`` (12), ``MAX_ROUNDS_SLOPES`` (24) with slopes.
     ``say`` gets the one-line summary of each round (``None``: silent)."""
     from tqdm.auto import tqdm
 
@@ -515,6 +599,11 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
         raise ValueError("refine: no speeds given. Fix: give at least one, e.g. speeds=[10, 30].")
     if budget < 1:
         raise ValueError(f"refine: budget {budget}; expected at least 1 oracle row.")
+    if not 0.0 <= slopes <= RADIUS[2]:
+        raise ValueError(f"refine: slopes {slopes}; expected a step of 0 (off) to {RADIUS[2]} "
+                         "box-widths, e.g. 0.02.")
+    if max_rounds is None:  # the slopes' rounds come after the trims hold, and each moves them
+        max_rounds = MAX_ROUNDS_SLOPES if slopes else MAX_ROUNDS
     if not (tol > 0 and power_tol > 0 and max_rounds >= 1):
         raise ValueError(f"refine: tol {tol}, power_tol {power_tol}, max_rounds {max_rounds}; "
                          "expected fractions > 0 and at least one round.")
@@ -562,6 +651,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     rounds: list[RoundSummary] = []
     record: dict = {}
     status, message = "stalled", ""
+    slope_rows = 0  # rows asked at the verified trims' slopes (slopes=)
 
     def fit():
         """Discrepancy on every usable row but the verifying ones; the model it gives."""
@@ -587,7 +677,13 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     for rnd in range(max_rounds):
         t0 = time.perf_counter()
         open_ = [t for t in tracks if t.state == "open"]
-        if not open_ and not (sched is not None and sched.state == "open") and not (
+        # slopes once every speed is settled: making the trims hold comes first, and rows at
+        # slopes taken earlier spent the budget the open trims needed (PIML-A seed 0, trim data,
+        # budget 40: 3 of 10 hold, against 9 of 10 without slopes)
+        sloping = [t for t in tracks if slopes and not open_ and t.state == "holds"
+                   and t.verified is not None and t.sloped != t.verified
+                   and t.slope_rounds < SLOPE_ROUNDS]
+        if not open_ and not sloping and not (sched is not None and sched.state == "open") and not (
                 ctrack is not None and ctrack.state == "open"):
             break
         maps = _maps_left()
@@ -639,6 +735,11 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                 for xa in _around(current, r.inputs, t.radius, around, rng):
                     extra.append((t, xa, "around", r))
         bar.close()
+        for t in sloping:
+            t.sloped = t.verified
+            t.slope_rounds += 1
+            for xs in _slopes(current, rows.x[t.verified], model.aircraft, mp, slopes):
+                extra.append((t, xs, "slope", t.result))
         nodes = []
         if sched is not None and sched.state == "open":
             nodes = _schedule_plan(sched, current, rows, width, rnd)
@@ -649,6 +750,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                                        m, x, i, rows, names, model.aircraft, mp, tol,
                                        power_tol))
         plan = (plan + nodes + cells + extra)[:left]
+        slope_rows += sum(p[2] == "slope" for p in plan)
         if not plan:
             continue
         idx, t_oracle, o_msg = rows.ask(oracle, np.array([p[1] for p in plan]), rnd)
@@ -664,7 +766,7 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                 continue
             if kind == "probe":
                 probed.setdefault(id(t), (t, []))[1].append(rows.status[i] == "ok")
-            if kind in ("around", "probe", "explore"):
+            if kind in ("around", "probe", "explore", "slope"):
                 continue
             if rows.status[i] != "ok":
                 t.failures += 1
@@ -725,8 +827,11 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
             d = _distance(current, r.inputs, rows.x[t.verified]) if r.ok else math.inf
             if d <= MOVED:
                 continue
-            if _carries(current, r.inputs, t.verified, rows, names, model.aircraft, mp, tol,
-                        power_tol):
+            # not after slopes were asked: their rows bend the model about the trim, and the
+            # first-order estimate missed (PIML-A at 45 m/s: 2.0 % of W c in pitch after a
+            # 0.0095 box-width move, estimated within 1 %)
+            if not t.slope_rounds and _carries(current, r.inputs, t.verified, rows, names,
+                                               model.aircraft, mp, tol, power_tol):
                 t.message = (f"holds (the refit of round {rnd} moved its trim {d:.2g} "
                              "box-widths from the row that verified it; first-order estimate "
                              "within the tolerances)")
@@ -800,7 +905,9 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
                   if sched is not None else "")
                + (f"; corridor edge: {ctrack.state} ({ctrack.message})"
                   if ctrack is not None else "")
-               + f"; {len(rows.x)} oracle rows of a budget of {budget}, {len(rounds)} rounds.")
+               + f"; {len(rows.x)} oracle rows of a budget of {budget}"
+               + (f" ({slope_rows} at the trims' slopes)" if slopes else "")
+               + f", {len(rounds)} rounds.")
     ds_out = None
     if dataset is not None:
         ds_out = _augment(dataset, rows, getattr(oracle, "name", "oracle"))

@@ -140,6 +140,9 @@ EPILOG_REFINE = """examples:
   vtol-aero refine --model models/piml-a --data trim --out refined --resume   # after Ctrl-C
   vtol-aero refine --model m --data mine.csv --oracle "python my_cfd.py" --budget 20 --out r
   vtol-aero refine --model models/lowfi-gp --data trim --corridor --budget 80 --out refined
+  vtol-aero refine --model models/piml-a --data trim --slopes --budget 120 --out refined
+  (--slopes: rows at each verified trim's slopes too, so it is the least-power trim of the
+  oracle and not only one of its trims)
   vtol-aero refine --model models/lowfi-gp --data trim --transition 35 --transition-nodes 40 \\
       --budget 200 --max-rounds 25 --out refined
   vtol-aero transition --model refined/model --nodes 40 --guess ramp --verify reference
@@ -948,6 +951,9 @@ def cmd_refine(args) -> int:
                          f"{args.node_rows}: expected 3 to 200 nodes and 1 to 200 rows a round.")
     if args.budget < 1 or args.budget > 10000:
         raise InputError(f"--budget {args.budget}: expected 1 to 10000 oracle rows.")
+    if not (math.isfinite(args.slopes) and 0 <= args.slopes <= 0.5):
+        raise InputError(f"--slopes {args.slopes:g}: expected a step of 0 (off) to 0.5 "
+                         "box-widths, e.g. --slopes (0.02) or --slopes 0.05.")
     corridor = None
     if args.corridor:
         corridor = (_grid(args.corridor_speeds, "corridor-speeds"),
@@ -959,7 +965,7 @@ def cmd_refine(args) -> int:
         if not 1 <= args.corridor_rows <= 200:
             raise InputError(f"--corridor-rows {args.corridor_rows}: expected 1 to 200 rows a "
                              "round.")
-    if not 1 <= args.max_rounds <= 200:
+    if args.max_rounds is not None and not 1 <= args.max_rounds <= 200:
         raise InputError(f"--max-rounds {args.max_rounds}: expected 1 to 200.")
     speeds = _floats(args.speed, "speed")
     if len(speeds) > 200:
@@ -985,7 +991,7 @@ def cmd_refine(args) -> int:
     try:
         res = refine(model, oracle, speeds, dataset=ds, budget=args.budget, tol=args.tol,
                      power_tol=args.power_tol, max_rounds=args.max_rounds,
-                     explore=not args.no_explore, folder=out,
+                     explore=not args.no_explore, slopes=args.slopes, folder=out,
                      resume=args.resume, transition=args.transition,
                      transition_nodes=args.transition_nodes, node_rows=args.node_rows,
                      node_tol=args.node_tol, corridor=corridor,
@@ -1260,10 +1266,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_oracle(p)
     _add_oracle_tolerances(p, tol=0.01, power_tol=0.03)
     p.add_argument("--budget", type=int, default=40, help="oracle rows to spend at most")
-    p.add_argument("--max-rounds", type=int, default=12, help="rounds at most")
+    p.add_argument("--max-rounds", type=int, default=None,
+                   help="rounds at most (default 12; 24 with --slopes)")
     p.add_argument("--no-explore", action="store_true",
                    help="do not ask, in round 0, at the model's other local trims and its "
                         "wing-borne trim (fewer rows; the least-power trim may be missed)")
+    p.add_argument("--slopes", type=float, nargs="?", const=0.02, default=0.0, metavar="STEP",
+                   help="after a trim holds, also ask at two points STEP box-widths from it "
+                        "along its trim manifold (default STEP 0.02), so the corrected model's "
+                        "slopes there are the oracle's and its least-power trim is the "
+                        "oracle's too; about 2-7 more rows a speed (docs/refine.md)")
     p.add_argument("--transition", type=float, default=None, metavar="V",
                    help="also refine the minimum-energy transition from hover to V m/s: each "
                         "round asks at the schedule's nodes farthest from the rows so far, until "
