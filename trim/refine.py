@@ -36,10 +36,11 @@ the box), when the budget of oracle rows is spent (``budget spent``), or after `
 (``stalled``); it never raises for a failed solve or oracle row
 (the result says what failed).
 
-With ``slopes=STEP`` a speed whose trim holds is also asked, once its trim is verified (at most
-``SLOPE_ROUNDS`` times), at points STEP box-widths from it along its trim manifold, so that the
-correction matches the oracle's slopes there and not only its values (first-order consistency):
-a trim that holds is then also the oracle's least-power trim, not only one of its trims.
+With ``slopes=STEP``, once every speed is settled, each verified trim is also asked about at
+points STEP box-widths from it along its trim manifold (at most ``SLOPE_ROUNDS`` times a speed),
+so that the correction matches the oracle's slopes there and not only its values (first-order
+consistency): a trim that holds is then also the oracle's least-power trim, not only one of its
+trims.
 
 With ``corridor=(speeds, tilts)`` each round also computes the model's transition corridor on
 that grid and asks the oracle at the cells on its edge (:class:`CorridorTrack`), until every edge
@@ -584,12 +585,12 @@ def refine(model: TrimModel, oracle, speeds, dataset: Dataset | None = None, bud
     corridor on that grid (``corridor_hover_rotors=False``: the wing-borne one), asking at up to
     ``corridor_rows`` edge cells a round (:class:`CorridorTrack`); the loop has converged only
     when every cell on the edge holds too.
-    ``slopes`` (a step in box-widths, 0: off) asks, after a speed's trim holds, at the points
-    that step away from it along its trim manifold (:func:`_slopes`: off each control on a box
-    limit, and along the trim equations' null space), at most ``SLOPE_ROUNDS`` times a speed: the
-    correction then has the oracle's slopes there as well as its values, and the refined
-    model's least-power trim moves to the oracle's (re-verified as any moved trim). Costs rows;
-    measured in docs/refine.md.
+    ``slopes`` (a step in box-widths, 0: off) asks, once every speed is settled, at the points
+    that step away from each verified trim along its trim manifold (:func:`_slopes`: off each
+    control on a box limit, and along the trim equations' null space), at most
+    ``SLOPE_ROUNDS`` times a speed: the correction then has the oracle's slopes there as well as
+    its values, and the refined model's least-power trim moves to the oracle's (re-verified as
+    any moved trim). Costs rows; measured in docs/refine.md.
     ``max_rounds`` defaults to ``MAX_ROUNDS`` (12), ``MAX_ROUNDS_SLOPES`` (24) with slopes.
     ``say`` gets the one-line summary of each round (``None``: silent)."""
     from tqdm.auto import tqdm
