@@ -181,6 +181,9 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
                    for k in range(6)], axis=1)
     assert np.all(np.abs(fd).max(axis=0) > 1e-4)  # every parameter moves something
     np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)
+    # reverse mode goes through the transposed solves (the adjoint of the mirrored system)
+    grad_cl = np.asarray(jax.jit(jax.grad(lambda z: coeffs(z)[0]))(z0))
+    np.testing.assert_allclose(grad_cl, fd[0], rtol=1e-5, atol=1e-7)
 
 
 def test_fixed_lattice_response_matches_the_lu_solve():
@@ -201,3 +204,65 @@ def test_fixed_lattice_response_matches_the_lu_solve():
     assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * scale
     assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
     assert float(jnp.max(jnp.abs(solve_circulation(vl, v, theta) - g2))) < 1e-10 * scale
+
+
+def test_the_influence_matrix_commutes_with_the_mirror_reflection():
+    """The property the mirrored solve rests on, checked on the full matrix of the default
+    aircraft (wing and tail mirrored, fin in the plane): A[m(i), m(j)] = s_i s_j A[i, j], with
+    s = -1 on the fin's panels (a horseshoe in the plane reflects onto itself reversed)."""
+    from vtol_aero.lattice import LatticeBuilder
+
+    b = LatticeBuilder(vtol_aero.load_aircraft("default"))
+    pair, image, centre = b.mirror
+    assert len(pair) == len(image) > 0 and len(centre) > 0
+    vl = build_vortex_lattice(b.geometry())  # its own, full factorisation
+    n = vl.cp.shape[0]
+    assert sorted(np.concatenate([pair, image, centre]).tolist()) == list(range(n))
+    # the influence matrix itself, from the factors' product (P A = L U)
+    lu = np.asarray(vl.aic_lu)
+    low, up = np.tril(lu, -1) + np.eye(n), np.triu(lu)
+    perm = np.asarray(jax.lax.linalg.lu_pivots_to_permutation(vl.aic_piv, n))
+    a = np.empty((n, n))
+    a[perm] = low @ up
+    m = np.arange(n)
+    m[pair], m[image] = image, pair
+    s = np.ones(n)
+    s[centre] = -1.0
+    np.testing.assert_allclose(a[np.ix_(m, m)], s[:, None] * s[None, :] * a,
+                               atol=1e-9 * np.abs(a).max())
+
+
+def test_a_mirrored_lattice_solves_the_full_system_for_any_flow():
+    """The rebuilt lattice's even and odd halves (MirrorSystem) against the fixed lattice's full
+    LU solve, for an onset flow and incidences with no symmetry (each panel its own random
+    velocity and angle): the circulations and the induced velocities at the bound legs."""
+    import equinox as eqx
+
+    from vtol_aero.lattice import LatticeBuilder
+    from vtol_aero.vlm import MirrorSystem
+
+    b = LatticeBuilder(vtol_aero.load_aircraft("default"))
+    rebuilt = jax.jit(b.lattice)(b.params)
+    assert isinstance(rebuilt.system, MirrorSystem)
+    fixed = build_vortex_lattice(b.geometry())
+    lu_only = eqx.tree_at(lambda v: v.response, fixed, None, is_leaf=lambda x: x is None)
+    rng = np.random.default_rng(1)
+    v = jnp.asarray(rng.normal(size=fixed.cp.shape) + np.array([20.0, 3.0, 2.0]))
+    theta = fixed.theta0 + 0.05 * jnp.asarray(rng.normal(size=fixed.theta0.shape))
+    g1, w1 = jax.jit(solve_lattice)(rebuilt, v, theta)
+    g2, w2 = jax.jit(solve_lattice)(lu_only, v, theta)
+    assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * float(jnp.max(jnp.abs(g2)))
+    assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
+
+
+def test_a_surface_off_the_plane_with_no_mirror_leaves_the_lattice_unsplit():
+    from vtol_aero.lattice import LatticeBuilder
+
+    d = wing_dict(span=6.0, panels_chord=2, panels_span=4)
+    d["surface"].append({"name": "winglet", "mirror": False, "panels_chord": 2,
+                         "panels_span": 2,
+                         "section": [{"le": [0.2, 3.0, 0.0], "chord": 0.4},
+                                     {"le": [0.4, 3.0, 0.6], "chord": 0.3}]})
+    b = LatticeBuilder(vtol_aero.parse_aircraft(d))
+    assert b.mirror is None
+    assert b.lattice().system.__class__.__name__ == "LinearSystem"

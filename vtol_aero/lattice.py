@@ -328,6 +328,30 @@ class LatticeBuilder:
             [np.full(p.n_span * p.n_chord, p.component) for p, _ in halves]).astype(np.int32)
         self.strip_surface = np.concatenate(
             [np.full(p.n_span, p.index) for p, _ in halves]).astype(np.int32)
+        self.mirror = self._mirror_map(halves)
+
+    def _mirror_map(self, halves):
+        """``(pair, image, centre)`` panel indices if the lattice is mirror-symmetric in y = 0
+        (every surface mirrored, or with all its sections in the plane, as a fin), else None: a
+        mirrored half's strip k is its original's strip n - 1 - k (:func:`_half`)."""
+        pair, image, centre = [], [], []
+        start = 0
+        for plan, mirrored in halves:
+            n, m = plan.n_span, plan.n_chord
+            idx = start + np.arange(n * m).reshape(n, m)
+            if mirrored:
+                pair.append(idx[::-1] - n * m)  # its original half comes just before it
+                image.append(idx)
+            elif not plan.mirror:
+                if np.any(np.abs(self.params[plan.name]["le"][:, 1]) > 1e-12):
+                    return None  # a surface off the plane with no mirror: no symmetry
+                centre.append(idx)
+            start += n * m
+        if not pair:
+            return None
+        flat = [np.concatenate([x.reshape(-1) for x in g]).astype(np.int32) if g
+                else np.zeros(0, np.int32) for g in (pair, image, centre)]
+        return tuple(flat)
 
     @property
     def n_strips(self) -> int:
@@ -389,12 +413,18 @@ class LatticeBuilder:
                  twist=jnp.asarray(d["twist"], dtype=float) + twist_offset)
         return p
 
-    def lattice(self, params=None, core=None):
-        """The factorised :class:`vtol_aero.vlm.VortexLattice` at ``params``. Pure JAX."""
+    def lattice(self, params=None, core=None, mirror: bool = True):
+        """The factorised :class:`vtol_aero.vlm.VortexLattice` at ``params``. Pure JAX.
+
+        On a mirror-symmetric aircraft (:attr:`mirror` is not None) the system is solved as its
+        even and odd halves (:class:`vtol_aero.vlm.MirrorSystem`, the same solution for any
+        flow at about a third of the cost); ``mirror=False`` solves the full system. A surface
+        in the plane of symmetry must stay there in ``params`` (:meth:`planform` keeps it)."""
         from .vlm import assemble_vortex_lattice
 
         return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
-                                       self.n_strips, core=core)
+                                       self.n_strips, core=core,
+                                       mirror=self.mirror if mirror else None)
 
 
 def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:

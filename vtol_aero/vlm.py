@@ -38,6 +38,9 @@ __all__ = [
     "rotated_normals",
     "solve_circulation",
     "solve_lattice",
+    "induced_at_mid",
+    "LinearSystem",
+    "MirrorSystem",
     "panel_forces",
     "trefftz_plane",
 ]
@@ -140,6 +143,86 @@ def horseshoe_component(points, a, b, far, core4, axis: int):
     return _horseshoe_sum(points, a, b, far, core4, lambda c: c[axis])
 
 
+class LinearSystem(eqx.Module):
+    """A square linear system solved with LU factors of its matrix, differentiated through the
+    matrix itself: the factors are of ``stop_gradient(matrix)`` and the solve is a
+    ``jax.lax.custom_linear_solve``, so a derivative of the solution costs a product with the
+    matrix's derivative and one more solve with the same factors (O(N^2) a direction), where
+    differentiating the factorisation costs O(N^3) a direction (as ``jnp.linalg.solve`` does)."""
+
+    matrix: jax.Array  # (n, n)
+    # (n, n) packed L (unit diagonal) and U of matrix.T[perm]: the transpose is factorised, as
+    # LAPACK wants its matrix in column-major order and the matrix is computed row-major; asked
+    # for the matrix itself, XLA computed it column-major, which split its derivative's fused
+    # loop in two dozen pieces (a geometry derivative 2-3 times slower)
+    lu: jax.Array
+    perm: jax.Array  # (n,) int
+
+    @staticmethod
+    def of(matrix) -> LinearSystem:
+        lu, _, perm = jax.lax.linalg.lu(jax.lax.stop_gradient(matrix).T)
+        return LinearSystem(matrix=matrix, lu=lu, perm=perm)
+
+    def _lu_solve(self, rhs, transpose: bool):
+        """``matrix @ x = rhs`` (or ``matrix.T @ x = rhs``) with the factors of B = matrix.T,
+        B[perm] = L U."""
+        tri = jax.lax.linalg.triangular_solve
+        b = rhs[:, None]
+        if transpose:  # B x = b: L U x = b[perm]
+            y = tri(self.lu, b[self.perm], left_side=True, lower=True, unit_diagonal=True)
+            return tri(self.lu, y, left_side=True, lower=False)[:, 0]
+        # B^T = U^T L^T P: U^T z = b, L^T w = z, x[perm] = w
+        z = tri(self.lu, b, left_side=True, lower=False, transpose_a=True)
+        w = tri(self.lu, z, left_side=True, lower=True, transpose_a=True, unit_diagonal=True)
+        return jnp.zeros_like(rhs).at[self.perm].set(w[:, 0])
+
+    def solve(self, rhs):
+        """The solution of ``matrix @ x = rhs`` for one right-hand side (n,) (``jax.vmap`` it
+        for several)."""
+        return jax.lax.custom_linear_solve(
+            lambda x: self.matrix @ x, rhs, solve=lambda _, b: self._lu_solve(b, False),
+            transpose_solve=lambda _, b: self._lu_solve(b, True))
+
+
+class MirrorSystem(eqx.Module):
+    """The lattice of a mirror-symmetric aircraft (every surface mirrored, or in the plane of
+    symmetry, as a fin) split into its even and odd parts: two systems of about half the size,
+    so a quarter of the factorisation and half of the influence matrix to build.
+
+    Reflected in y = 0, panel ``pair[p]`` is panel ``image[p]`` with its bound leg reversed, and
+    a ``centre`` panel (in the plane) is itself; the influence matrix commutes with that signed
+    permutation (A[m(i), m(j)] = s_i s_j A[i, j], s = -1 on the centre panels, whose horseshoes
+    reflect onto themselves with the opposite sense). An even circulation (equal on a pair, zero
+    in the plane) answers the even part of the normal wash, an odd one (opposite on a pair,
+    free in the plane) the odd part; their sum solves the full system exactly, for any onset
+    flow (sideslip, roll rate, differential deflections)."""
+
+    pair: jax.Array  # (K,) int
+    image: jax.Array  # (K,) int
+    centre: jax.Array  # (F,) int
+    even: LinearSystem  # (K, K)
+    odd: LinearSystem  # (K + F, K + F)
+
+    def solve(self, rhs):
+        k = self.pair.shape[0]
+        r_p, r_i = rhs[self.pair], rhs[self.image]
+        g_even = self.even.solve(0.5 * (r_p + r_i))
+        g_odd = self.odd.solve(jnp.concatenate([0.5 * (r_p - r_i), rhs[self.centre]]))
+        return (jnp.zeros_like(rhs).at[self.pair].set(g_even + g_odd[:k])
+                .at[self.image].set(g_even - g_odd[:k]).at[self.centre].set(g_odd[k:]))
+
+    @property
+    def rows(self):
+        """The panels whose equations and velocities are computed (the rest are reflections)."""
+        return jnp.concatenate([self.pair, self.centre])
+
+    def reflected(self, gamma):
+        """The circulation whose velocity at a point is the reflection of ``gamma``'s at the
+        point's image: pairs swapped, the plane's panels reversed."""
+        return (gamma.at[self.pair].set(gamma[self.image]).at[self.image].set(gamma[self.pair])
+                .at[self.centre].set(-gamma[self.centre]))
+
+
 class VortexLattice(eqx.Module):
     """The lattice's arrays and its geometry-only precomputations (JAX arrays)."""
 
@@ -162,10 +245,15 @@ class VortexLattice(eqx.Module):
     strip_cd0: jax.Array
     strip_cd2: jax.Array
     strip_cl_max: jax.Array
-    aic_lu: jax.Array  # (N, N) LU factors of the normal-wash influence matrix
-    aic_piv: jax.Array  # (N,)
-    w_mid: jax.Array  # (3N, N): row k N + i = velocity component k at bound midpoint i per unit
-    # circulation j (a plain matrix, so an evaluation is one matrix-vector product)
+    # (N, N) LU factors of the normal-wash influence matrix and their pivots: None on a lattice
+    # rebuilt in a derivative, which solves with ``system`` instead
+    aic_lu: jax.Array | None
+    aic_piv: jax.Array | None
+    # (3N, N): row k N + i = velocity component k at bound midpoint i per unit circulation j (a
+    # plain matrix, so an evaluation is one matrix-vector product); None on a rebuilt lattice,
+    # whose induced velocities are summed from the horseshoes at each solve (one pass over the
+    # panels instead of three matrices to build for one product)
+    w_mid: jax.Array | None
     n_strips: int = eqx.field(static=True)
     # (4N, N), for a lattice whose geometry stays fixed (None for one rebuilt in a derivative):
     # rows 0..N-1 the influence matrix's inverse (circulation per unit normal wash), rows N..4N-1
@@ -174,6 +262,13 @@ class VortexLattice(eqx.Module):
     # lu_solve, which turns the pivots into a permutation with an N-step loop at every call, is
     # not run (a third of the model's value + Jacobian time, benchmarks/bench_lowfi.py)
     response: jax.Array | None = None
+    # a rebuilt lattice's system (:class:`LinearSystem`, or :class:`MirrorSystem` for a
+    # mirror-symmetric aircraft) and what the induced velocities are summed with
+    system: LinearSystem | MirrorSystem | None = None
+    far: jax.Array | None = None  # trailing-leg length [m]
+    core_own: jax.Array | None = None  # core radius [m] between panels of one component
+    core_other: jax.Array | None = None  # (N,) core radius of each sending panel seen elsewhere
+    component: jax.Array | None = None  # (N,) int
 
 
 # AVL's inter-component vortex core (its VRCOREW default): a vortex of one component seen from
@@ -206,7 +301,7 @@ _ARRAY_FIELDS = ("a", "b", "cp", "normal0", "span_dir", "hinge_axis", "theta0", 
 
 
 def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
-                            core=None, inverse: bool = False) -> VortexLattice:
+                            core=None, inverse: bool = False, mirror=None) -> VortexLattice:
     """Assemble and factorise the influence matrix of a lattice's arrays (pure JAX in the arrays:
     jit it, differentiate it; ``strip`` and ``component`` (N,) are fixed integer arrays).
 
@@ -219,7 +314,12 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
 
     ``inverse=True`` also keeps the influence matrix's inverse and the bound-midpoint velocities
     per unit normal wash (:attr:`VortexLattice.response`), for a lattice that many solves will
-    share; a lattice rebuilt for each solve skips them."""
+    share. Without it (a lattice rebuilt for each solve, in a derivative), nothing is inverted:
+    the influence matrix is factorised once, solved through :class:`LinearSystem` (derivatives
+    O(N^2) a direction), and the induced velocities are summed from the horseshoes when a solve
+    asks for them. ``mirror``, ``(pair, image, centre)`` index arrays of a mirror-symmetric
+    lattice (:attr:`vtol_aero.lattice.LatticeBuilder.mirror`), then splits that system in two
+    (:class:`MirrorSystem`); the arrays must keep the symmetry (the builder's do)."""
     j = jnp.asarray
     a, b, cp = j(arrays["a"]), j(arrays["b"]), j(arrays["cp"])
     mid = 0.5 * (a + b)
@@ -235,17 +335,37 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         same = component[:, None] == component[None, :]
         core4 = jnp.where(same, own**4, other[None, :] ** 4)
     else:
-        core4 = jnp.asarray(core) ** 4
+        own = jnp.asarray(core, dtype=float)
+        other = jnp.full(a.shape[0], own)
+        core4 = own**4
 
     n0 = j(arrays["normal0"])
-    aic = horseshoe_normal_influence(cp, n0, a, b, far, core4)
-    lu, piv = jax.scipy.linalg.lu_factor(aic)
-    # (3N, N), x y z blocks
-    w_mid = jnp.concatenate([horseshoe_component(mid, a, b, far, core4, c) for c in range(3)])
-    response = None
+    lu = piv = w_mid = response = system = None
     if inverse:
+        aic = horseshoe_normal_influence(cp, n0, a, b, far, core4)
+        lu, piv = jax.scipy.linalg.lu_factor(aic)
+        # (3N, N), x y z blocks
+        w_mid = jnp.concatenate([horseshoe_component(mid, a, b, far, core4, c)
+                                 for c in range(3)])
         inv = jax.scipy.linalg.lu_solve((lu, piv), jnp.eye(aic.shape[0]))
         response = jnp.concatenate([inv, w_mid @ inv])
+    elif mirror is None:
+        system = LinearSystem.of(horseshoe_normal_influence(cp, n0, a, b, far, core4))
+    else:
+        pair, image, centre = (np.asarray(m, dtype=np.int32) for m in mirror)
+        rows = np.concatenate([pair, centre])
+        cols = np.concatenate([pair, image, centre])
+        k = pair.shape[0]
+        comp = jnp.asarray(component)
+        c4 = (core4 if core is not None else
+              jnp.where(comp[rows][:, None] == comp[cols][None, :], own**4,
+                        other[cols][None, :] ** 4))
+        m = horseshoe_normal_influence(cp[rows], n0[rows], a[cols], b[cols], far, c4)
+        system = MirrorSystem(
+            pair=jnp.asarray(pair), image=jnp.asarray(image), centre=jnp.asarray(centre),
+            even=LinearSystem.of(m[:k, :k] + m[:k, k:2 * k]),
+            odd=LinearSystem.of(jnp.concatenate([m[:, :k] - m[:, k:2 * k], m[:, 2 * k:]],
+                                                axis=1)))
     return VortexLattice(
         a=a, b=b, mid=mid, cp=cp, normal0=n0, span_dir=j(arrays["span_dir"]),
         hinge_axis=j(arrays["hinge_axis"]), theta0=j(arrays["theta0"]),
@@ -258,11 +378,15 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         w_mid=w_mid,
         n_strips=int(n_strips),
         response=response,
+        system=system, far=far, core_own=own, core_other=other,
+        component=jnp.asarray(component, dtype=jnp.int32),
     )
 
 
 # a fixed lattice's fields as a tuple (what a kept traced program returns; n_strips is static)
-_LATTICE_FIELDS = tuple(f.name for f in dataclasses.fields(VortexLattice) if f.name != "n_strips")
+# (and the system, which only a lattice rebuilt in a derivative has)
+_LATTICE_FIELDS = tuple(f.name for f in dataclasses.fields(VortexLattice)
+                        if f.name not in ("n_strips", "system"))
 
 
 @jax.jit
@@ -289,15 +413,54 @@ def _normal_wash(vl: VortexLattice, v_cp, theta):
     return -(v_cp[..., 0] * n[..., 0] + v_cp[..., 1] * n[..., 1] + v_cp[..., 2] * n[..., 2])
 
 
+def _circulation(vl: VortexLattice, rhs):
+    if vl.response is not None:
+        return vl.response[: rhs.shape[-1]] @ rhs
+    if vl.system is not None:
+        return vl.system.solve(rhs)
+    return jax.scipy.linalg.lu_solve((vl.aic_lu, vl.aic_piv), rhs)
+
+
 def solve_circulation(vl: VortexLattice, v_cp, theta):
     """Circulations (N,) that cancel the normal flow at the control points.
 
     ``v_cp`` (N, 3): onset velocity at the control points (freestream + slipstream) [m/s].
     """
-    rhs = _normal_wash(vl, v_cp, theta)
-    if vl.response is not None:
-        return vl.response[: rhs.shape[-1]] @ rhs
-    return jax.scipy.linalg.lu_solve((vl.aic_lu, vl.aic_piv), rhs)
+    return _circulation(vl, _normal_wash(vl, v_cp, theta))
+
+
+def induced_at_mid(vl: VortexLattice, gamma):
+    """Velocity (N, 3) that circulations ``gamma`` (N,) induce at the bound-leg midpoints [m/s]:
+    the stored matrix of a fixed lattice, or, on a rebuilt one, summed from the horseshoes in one
+    pass (on a mirrored lattice only at the rows of :class:`MirrorSystem`, the images reflected).
+    """
+    if vl.w_mid is not None:
+        return (vl.w_mid @ gamma).reshape(3, -1).T
+    n = gamma.shape[0]
+    mirror = vl.system if isinstance(vl.system, MirrorSystem) else None
+    rows = jnp.arange(n) if mirror is None else mirror.rows
+    weights = (gamma[:, None] if mirror is None
+               else jnp.stack([gamma, mirror.reflected(gamma)], axis=1))
+    same = vl.component[rows][:, None] == vl.component[None, :]
+    core4 = jnp.where(same, vl.core_own**4, vl.core_other[None, :] ** 4)
+    v = _horseshoe_sums(vl.mid[rows], vl.a, vl.b, vl.far, core4, weights)  # (M, 3, k)
+    if mirror is None:
+        return v[:, :, 0]
+    k = mirror.pair.shape[0]
+    flip = jnp.array([1.0, -1.0, 1.0])
+    return (jnp.zeros((n, 3), v.dtype).at[rows].set(v[:, :, 0])
+            .at[mirror.image].set(v[:k, :, 1] * flip))
+
+
+def _horseshoe_sums(points, a, b, far, core4, weights):
+    """Velocities (M, 3, k) at ``points`` (M, 3) of the N horseshoes weighted by each column of
+    ``weights`` (N, k): the three components share each leg's cross product and factor."""
+    p, legs = _horseshoe_legs(points, a, b, far)
+    tx = ty = tz = 0.0
+    for x1, x2 in legs:
+        cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
+        tx, ty, tz = tx + cx * k, ty + cy * k, tz + cz * k
+    return jnp.stack([tx @ weights, ty @ weights, tz @ weights], axis=1)
 
 
 def solve_lattice(vl: VortexLattice, v_cp, theta):
@@ -308,11 +471,9 @@ def solve_lattice(vl: VortexLattice, v_cp, theta):
     n = rhs.shape[-1]
     if vl.response is not None:
         out = vl.response @ rhs
-        gamma, w = out[:n], out[n:]
-    else:
-        gamma = jax.scipy.linalg.lu_solve((vl.aic_lu, vl.aic_piv), rhs)
-        w = vl.w_mid @ gamma
-    return gamma, w.reshape(3, n).T
+        return out[:n], out[n:].reshape(3, n).T
+    gamma = _circulation(vl, rhs)
+    return gamma, induced_at_mid(vl, gamma)
 
 
 def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho, v_induced=None):
@@ -323,7 +484,7 @@ def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho, v_induced=None):
     Returns (forces (N, 3) [N], local velocity at the bound midpoints (N, 3) [m/s]).
     """
     if v_induced is None:
-        v_induced = (vl.w_mid @ gamma).reshape(3, -1).T
+        v_induced = induced_at_mid(vl, gamma)
     v_local = v_mid_onset + v_induced
     return rho * gamma[:, None] * jnp.cross(v_local, vl.b - vl.a), v_local
 
