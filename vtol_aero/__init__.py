@@ -33,6 +33,12 @@ import jax as _jax  # noqa: E402
 # off again (PrecisionError)
 _jax.config.update("jax_enable_x64", True)
 
+from .threads import one_blas_thread as _one_blas_thread  # noqa: E402
+
+# LAPACK inside XLA's programs without OpenBLAS's own threads spinning on XLA's cores
+# (vtol_aero.threads; VTOL_AERO_BLAS=keep leaves BLAS as it is)
+_one_blas_thread()
+
 from .aircraft import (  # noqa: E402
     Aircraft,
     AircraftFileError,
