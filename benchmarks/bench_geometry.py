@@ -7,8 +7,12 @@ The case is issue 15's: a flat rectangular wing, 10 chordwise x 40 spanwise pane
 alpha 5 deg, its span changed before every solve. Rows:
 
 - vtol-aero, ``LatticeBuilder`` jitted: sections -> panels -> influence matrix -> LU -> solve ->
-  forces, one compiled program (``vtol_aero.lattice``); with its gradient with respect to span,
-  chord, twist, sweep and dihedral (forward mode) in the next row;
+  forces, one compiled program (``vtol_aero.lattice``; the wing is mirrored, so its system is
+  solved as even and odd halves, ``vtol_aero.vlm.MirrorSystem``); then the same to the
+  circulations only, and two baselines in this process: the full system (``mirror=False``) and
+  OpenBLAS with its default of a thread a core (``import vtol_aero`` sets one,
+  ``vtol_aero.threads``); then its gradient with respect to span, chord, twist, sweep and
+  dihedral, forward (5 directions) and reverse;
 - vtol-aero, the file path: a changed aircraft file parsed, its lattice built in numpy and
   assembled by the compiled kernel (what a model does when it is constructed);
 - vtol-aero, fixed geometry: the stored inverse response, one solve (what each model evaluation
@@ -34,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from _timing import print_report, timeit
 from bench_lowfi import asb_solve, rect_wing
+from threadpoolctl import threadpool_limits
 
 from vtol_aero.lattice import LatticeBuilder, build_lattice_geometry
 from vtol_aero.vlm import build_vortex_lattice, panel_forces, solve_circulation
@@ -65,19 +70,35 @@ def main():
     b = LatticeBuilder(ac)
     n_panels = int(b.strip.shape[0])
 
-    @jax.jit
-    def rebuilt(z):  # z: span scale, chord scale, twist offset, sweep, dihedral
-        p = b.planform("wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
-                     sweep=z[3], dihedral=z[4])
-        return lift(b.lattice(p)) / Q_S
+    def planform(z):  # z: span scale, chord scale, twist offset, sweep, dihedral
+        return b.planform("wing", span_scale=z[0], chord_scale=z[1], twist_offset=z[2],
+                          sweep=z[3], dihedral=z[4])
 
-    grad = jax.jit(jax.jacfwd(rebuilt))
+    def rebuilt(z, mirror=True):
+        return lift(b.lattice(planform(z), mirror=mirror)) / Q_S
+
+    def circulation(z):
+        vl = b.lattice(planform(z))
+        v = 10.0 * jnp.array([jnp.cos(ALPHA), 0.0, jnp.sin(ALPHA)])
+        return solve_circulation(vl, jnp.broadcast_to(v, vl.cp.shape), vl.theta0)
+
     z = jnp.array([1.0, 1.0, 0.0, 0.0, 0.0])
     scales = iter(np.tile(np.linspace(0.9, 1.1, 11), 10000))
-    cl0 = float(block(rebuilt(z)))
-    block(grad(z))
-    t_jax = timeit(lambda: block(rebuilt(z.at[0].set(next(scales)))))
-    t_grad = timeit(lambda: block(grad(z.at[0].set(next(scales)))))
+
+    def timed(fn, **kw):
+        fn = jax.jit(fn)
+        block(fn(z))
+        return timeit(lambda: block(fn(z.at[0].set(next(scales)))), **kw)
+
+    cl0 = float(block(jax.jit(rebuilt)(z)))
+    t_jax = timed(rebuilt)
+    t_circ = timed(circulation)
+    t_full = timed(lambda z: rebuilt(z, mirror=False))
+    # the same program with OpenBLAS's own threads (vtol_aero.threads sets one on import)
+    with threadpool_limits(limits=os.cpu_count(), user_api="blas"):
+        t_threads = timed(rebuilt)
+    t_grad = timed(jax.jacfwd(rebuilt), repeat=5)
+    t_rev = timed(jax.grad(rebuilt), repeat=5)
 
     solve = jax.jit(lift)
 
@@ -91,10 +112,17 @@ def main():
     block(solve(vl0))
     t_fixed = timeit(lambda: block(solve(vl0)))
     rows = [
-        (f"vtol-aero: rebuild + factor + solve, jitted ({n_panels} panels)",
-         f"{t_jax * 1e3:.2f} ms", "target <= 2.5 ms"),
+        (f"vtol-aero: rebuild + factor + solve + forces, jitted ({n_panels} panels)",
+         f"{t_jax * 1e3:.2f} ms", "target <= 2.5 ms; mirrored halves, one BLAS thread"),
+        ("vtol-aero: the same to the circulations (no forces)", f"{t_circ * 1e3:.2f} ms",
+         "no induced velocities at the bound legs"),
+        ("vtol-aero: the same + forces, the full system (mirror=False)",
+         f"{t_full * 1e3:.2f} ms", f"mirrored halves {t_full / t_jax:.2f}x faster"),
+        ("vtol-aero: the same, mirrored, OpenBLAS's default threads",
+         f"{t_threads * 1e3:.2f} ms", f"one thread {t_threads / t_jax:.2f}x faster"),
         ("vtol-aero: the same + d(CL)/d(span, chord, twist, sweep, dihedral)",
          f"{t_grad * 1e3:.2f} ms", "forward mode, 5 directions"),
+        ("vtol-aero: the same, reverse mode", f"{t_rev * 1e3:.2f} ms", "one gradient"),
         ("vtol-aero: changed file -> numpy lattice -> compiled assembly -> solve",
          f"{t_file * 1e3:.1f} ms", "what a model does when it is built"),
         ("vtol-aero: fixed geometry, stored response, one solve", f"{t_fixed * 1e3:.3f} ms",
