@@ -418,7 +418,7 @@ class LatticeBuilder:
 
         On a mirror-symmetric aircraft (:attr:`mirror` is not None) the system is solved as its
         even and odd halves (:class:`vtol_aero.vlm.MirrorSystem`, the same solution for any
-        flow at about a third of the cost); ``mirror=False`` solves the full system. A surface
+        flow in half the time at 400 panels); ``mirror=False`` solves the full system. A surface
         in the plane of symmetry must stay there in ``params`` (:meth:`planform` keeps it)."""
         from .vlm import assemble_vortex_lattice
 
