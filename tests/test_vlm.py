@@ -186,6 +186,19 @@ def test_geometry_derivatives_of_the_loads_match_finite_differences():
     np.testing.assert_allclose(grad_cl, fd[0], rtol=1e-5, atol=1e-7)
 
 
+def _same_solution(vl, reference, seed, onset):
+    """Both lattices solve one random onset flow and incidence (each panel its own): the same
+    circulations and induced velocities to 1e-10. Returns (onset, incidence, circulations)."""
+    rng = np.random.default_rng(seed)
+    v = jnp.asarray(rng.normal(size=vl.cp.shape) + np.array(onset))
+    theta = vl.theta0 + 0.05 * jnp.asarray(rng.normal(size=vl.theta0.shape))
+    g1, w1 = jax.jit(solve_lattice)(vl, v, theta)
+    g2, w2 = jax.jit(solve_lattice)(reference, v, theta)
+    assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * float(jnp.max(jnp.abs(g2)))
+    assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
+    return v, theta, g2
+
+
 def test_fixed_lattice_response_matches_the_lu_solve():
     # A fixed lattice solves with its stored inverse (one product for the circulations and the
     # induced velocities); the LU factors solve the same system independently.
@@ -195,14 +208,8 @@ def test_fixed_lattice_response_matches_the_lu_solve():
     vl = m.vlm
     assert vl.response is not None
     lu_only = eqx.tree_at(lambda v: v.response, vl, None, is_leaf=lambda x: x is None)
-    rng = np.random.default_rng(0)
-    v = jnp.asarray(rng.normal(size=vl.cp.shape) + np.array([20.0, 0.0, 2.0]))
-    theta = vl.theta0 + 0.05 * jnp.asarray(rng.normal(size=vl.theta0.shape))
-    g1, w1 = jax.jit(solve_lattice)(vl, v, theta)
-    g2, w2 = jax.jit(solve_lattice)(lu_only, v, theta)
+    v, theta, g2 = _same_solution(vl, lu_only, seed=0, onset=[20.0, 0.0, 2.0])
     scale = float(jnp.max(jnp.abs(g2)))
-    assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * scale
-    assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
     assert float(jnp.max(jnp.abs(solve_circulation(vl, v, theta) - g2))) < 1e-10 * scale
 
 
@@ -246,13 +253,7 @@ def test_a_mirrored_lattice_solves_the_full_system_for_any_flow():
     assert isinstance(rebuilt.system, MirrorSystem)
     fixed = build_vortex_lattice(b.geometry())
     lu_only = eqx.tree_at(lambda v: v.response, fixed, None, is_leaf=lambda x: x is None)
-    rng = np.random.default_rng(1)
-    v = jnp.asarray(rng.normal(size=fixed.cp.shape) + np.array([20.0, 3.0, 2.0]))
-    theta = fixed.theta0 + 0.05 * jnp.asarray(rng.normal(size=fixed.theta0.shape))
-    g1, w1 = jax.jit(solve_lattice)(rebuilt, v, theta)
-    g2, w2 = jax.jit(solve_lattice)(lu_only, v, theta)
-    assert float(jnp.max(jnp.abs(g1 - g2))) < 1e-10 * float(jnp.max(jnp.abs(g2)))
-    assert float(jnp.max(jnp.abs(w1 - w2))) < 1e-10 * float(jnp.max(jnp.abs(w2)))
+    _same_solution(rebuilt, lu_only, seed=1, onset=[20.0, 3.0, 2.0])
 
 
 def test_a_surface_off_the_plane_with_no_mirror_leaves_the_lattice_unsplit():
