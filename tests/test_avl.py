@@ -350,3 +350,17 @@ SECTION
         ours = _derivatives(vtol_aero.LowFidelityModel(_load(p)))
         assert ours["CL"] == pytest.approx(avl["CL"], rel=0.01)
         assert ours["CLa"] == pytest.approx(avl["CLa"], rel=0.01)
+
+
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
+def test_default_aircraft_agrees_with_avl_in_sideslip(tmp_path):
+    """The default aircraft's lifting surfaces (export-avl) against AVL on the same file, props
+    off: CY_beta and Cn_beta within the issue's 4 %. CY is AVL's stability-axis side force (along
+    body y): compared as the model's wind-axis side force instead, whose beta derivative also
+    carries the drag turned by beta, it was 7.8 % off."""
+    path = tmp_path / "default.avl"
+    write_avl(vtol_aero.load_aircraft("default"), path)
+    avl = _avl(path)
+    ours = _derivatives(vtol_aero.LowFidelityModel(_load(path)))
+    for k in ("CYb", "Cnb", "CLa", "Cma"):
+        assert ours[k] == pytest.approx(avl[k], rel=TOLERANCE[k]), k

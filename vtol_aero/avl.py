@@ -711,15 +711,21 @@ def derivatives(model, alpha_deg: float = 0.0) -> dict[str, float]:
     """CL and Cm, their slopes per radian of alpha, CY and Cn per radian of beta, and CL, CY, Cl,
     Cm, Cn per degree of each control, at ``alpha_deg`` with the rotors stopped: the numbers AVL
     prints as ``CLtot``, ``CLa``, ``CYb``, ``Cnb`` and ``CLd01`` ..., named as
-    :func:`avl_derivatives` names AVL's. Freestream-q coefficients, body axes (at alpha = 0 the
-    same as AVL's stability axes)."""
+    :func:`avl_derivatives` names AVL's. Freestream-q coefficients. CY is AVL's: the force along
+    the body y axis, which a sideslip does not turn (AVL's stability axes are the body axes
+    turned by alpha alone), not the model's wind-axis side force (``Loads.coefficients[2]``),
+    whose derivative in beta also carries the drag turned by beta (CD per radian: 0.0040 of the
+    referee wing's CY_beta of -0.021). The moments are about body axes, which are AVL's
+    stability axes at alpha = 0 (the default)."""
     import jax
     import jax.numpy as jnp
 
     op0 = model.operating_point(speed=10.0, alpha_deg=alpha_deg)
+    qs = 0.5 * model.rho * 10.0**2 * model.aircraft.reference.area
 
     def co(a, b, d):
-        return model(op0._replace(alpha=a, beta=b, deflection=d)).coefficients
+        loads = model(op0._replace(alpha=a, beta=b, deflection=d))
+        return loads.coefficients.at[2].set(loads.force_geom[1] / qs)
 
     args = (jnp.deg2rad(alpha_deg), jnp.asarray(0.0), op0.deflection)
     c = co(*args)
