@@ -5,9 +5,12 @@ legs along body +x.
 The normal-wash influence matrix uses the planform normals, so it depends on the geometry alone;
 its LU factors, the bound-leg velocity influences and, for a fixed lattice, the inverse stacked
 with those velocities per unit normal wash are computed once in :func:`build_vortex_lattice` and
-reused for every evaluation (:func:`solve_lattice`: one matrix-vector product). Incidence,
-camber and deflections enter the right-hand side through rotated normals (AVL's small-angle
-treatment).
+reused for every evaluation (:func:`solve_lattice`: one matrix-vector product). A lattice
+rebuilt inside a geometry derivative (:meth:`vtol_aero.lattice.LatticeBuilder.lattice`) inverts
+nothing: it solves through :class:`LinearSystem` (differentiated through the matrix), split into
+even and odd halves on a mirror-symmetric aircraft (:class:`MirrorSystem`), and sums its induced
+velocities from the horseshoes (:func:`induced_at_mid`). Incidence, camber and deflections enter
+the right-hand side through rotated normals (AVL's small-angle treatment).
 
 Singularities are guarded with a vortex core of radius ``core`` [m] applied to the perpendicular
 distance, so a point on a filament gets a finite, smooth velocity; as in AVL, the core is tiny
