@@ -156,13 +156,17 @@ def _geometric_slope(model: TrimModel, parameter: str):
     b = LatticeBuilder(model.aircraft)
     idx = jnp.asarray([OUTPUTS.index(o) for o in model.outputs])
 
-    def y(x, s):
-        m = lowfi.with_lattice(b.lattice(b.planform(surface, **{kw: s * per})))
-        return paper_function(m)(x)[idx]
+    # the lattice and its derivative in s, once: the lattice does not depend on the inputs, so
+    # the slope is the model's derivative along that tangent (the chain rule, the same numbers
+    # to round-off) and its program holds no influence matrix or factorisation to differentiate
+    # (on the default aircraft it compiled in 13 s against 19.5 s with the rebuild inside)
+    vl0, dvl = jax.jit(lambda s: jax.jvp(
+        lambda s: b.lattice(b.planform(surface, **{kw: s * per})), (s,),
+        (jnp.asarray(1.0),)))(jnp.asarray(s0, dtype=float))
 
     def slope(x):
-        return jax.jvp(lambda s: y(x, s), (jnp.asarray(s0, dtype=float),),
-                       (jnp.asarray(1.0),))[1]
+        return jax.jvp(lambda vl: paper_function(lowfi.with_lattice(vl))(x)[idx], (vl0,),
+                       (dvl,))[1]
 
     # speculate: the KKT derivatives ask for the slope's value and its Jacobian at the same
     # point, and the Jacobian's pass gives both, so only that program is compiled
