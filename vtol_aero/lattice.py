@@ -303,6 +303,9 @@ class LatticeBuilder:
     chord, sweep, dihedral and twist changes onto the sections). What stays fixed is the
     topology: panel counts, spacing, and which strip edges sit on sections and control ends (a
     change that moves a section past a strip edge keeps the edge assignment of the file).
+    :attr:`mirror` holds the panels' images in y = 0 where the aircraft is mirror-symmetric
+    (``(pair, image, centre)`` index arrays), else None; :meth:`lattice` then solves the even
+    and odd halves.
 
     >>> b = LatticeBuilder(load_aircraft("default"))                    # doctest: +SKIP
     >>> vl = jax.jit(b.lattice)(b.planform("wing", span_scale=1.1))    # doctest: +SKIP
