@@ -422,7 +422,13 @@ class LatticeBuilder:
         On a mirror-symmetric aircraft (:attr:`mirror` is not None) the system is solved as its
         even and odd halves (:class:`vtol_aero.vlm.MirrorSystem`, the same solution for any
         flow in half the time at 400 panels); ``mirror=False`` solves the full system. A surface
-        in the plane of symmetry must stay there in ``params`` (:meth:`planform` keeps it)."""
+        in the plane of symmetry must stay there in ``params`` (:meth:`planform` keeps it).
+
+        Such a lattice is made for a rebuild per solve (a geometry derivative): it keeps no
+        inverse, and each solve sums its induced velocities from the horseshoes. Evaluated many
+        times at one geometry it is slower than a model built from the changed aircraft file
+        (the default aircraft, one point: 0.9-1.0 ms against 0.49 ms with the fixed lattice's
+        stored response)."""
         from .vlm import assemble_vortex_lattice
 
         return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
