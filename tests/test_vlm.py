@@ -266,4 +266,12 @@ def test_a_surface_off_the_plane_with_no_mirror_leaves_the_lattice_unsplit():
                                      {"le": [0.4, 3.0, 0.6], "chord": 0.3}]})
     b = LatticeBuilder(vtol_aero.parse_aircraft(d))
     assert b.mirror is None
-    assert b.lattice().system.__class__.__name__ == "LinearSystem"
+    rebuilt = jax.jit(b.lattice)(b.params)
+    assert rebuilt.system.__class__.__name__ == "LinearSystem"
+    # its trailing legs shared between adjacent strips (vtol_aero.vlm.Wake) against the fixed
+    # lattice's separate horseshoes, wing and winglet two components with different cores
+    import equinox as eqx
+
+    fixed = build_vortex_lattice(b.geometry())
+    lu_only = eqx.tree_at(lambda v: v.response, fixed, None, is_leaf=lambda x: x is None)
+    _same_solution(rebuilt, lu_only, seed=2, onset=[15.0, -2.0, 1.0])

@@ -7,6 +7,7 @@ alone and is built and factorised once per aircraft (see :mod:`vtol_aero.vlm`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -333,6 +334,33 @@ class LatticeBuilder:
             [np.full(p.n_span, p.index) for p, _ in halves]).astype(np.int32)
         self.mirror = self._mirror_map(halves)
 
+    @functools.cached_property
+    def nodes(self):
+        """``(a_node, b_node, node_src)``: each panel's two bound-leg ends as node ids, and each
+        node as an index into ``concat([a, b])``. Within a half, strip s's ``b`` ends are strip
+        s + 1's ``a`` ends (the same expression of the same edge, :func:`_surface_arrays`), so
+        a half of n strips and m chordwise panels has (n + 1) m nodes; the trailing legs from a
+        node are one vortex (:class:`vtol_aero.vlm.Wake`). Checked on the file's geometry."""
+        total = int(self.strip.shape[0])
+        a_node, b_node, src = [], [], []
+        start = node = 0
+        for plan, _ in self._halves:
+            n, m = plan.n_span, plan.n_chord
+            grid = node + np.arange((n + 1) * m).reshape(n + 1, m)
+            a_node.append(grid[:-1].reshape(-1))
+            b_node.append(grid[1:].reshape(-1))
+            panel = start + np.arange(n * m).reshape(n, m)
+            src.append(np.concatenate([panel.reshape(-1), total + panel[-1]]))
+            start, node = start + n * m, node + (n + 1) * m
+        nodes = tuple(np.concatenate(x).astype(np.int32) for x in (a_node, b_node, src))
+        arr = self.arrays(xp=np)
+        xyz = np.concatenate([arr["a"], arr["b"]])[nodes[2]]
+        if not (np.array_equal(xyz[nodes[0]], arr["a"])
+                and np.array_equal(xyz[nodes[1]], arr["b"])):
+            raise AssertionError("LatticeBuilder: adjacent strips do not share their corners "
+                                 "(a vtol_aero.lattice bug).")
+        return nodes
+
     def _mirror_map(self, halves):
         """``(pair, image, centre)`` panel indices if the lattice is mirror-symmetric in y = 0
         (every surface mirrored, or with all its sections in the plane, as a fin), else None: a
@@ -433,7 +461,7 @@ class LatticeBuilder:
 
         return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
                                        self.n_strips, core=core,
-                                       mirror=self.mirror if mirror else None)
+                                       mirror=self.mirror if mirror else None, nodes=self.nodes)
 
 
 def build_lattice_geometry(aircraft: Aircraft) -> LatticeGeometry:

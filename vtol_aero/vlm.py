@@ -9,7 +9,8 @@ reused for every evaluation (:func:`solve_lattice`: one matrix-vector product). 
 rebuilt inside a geometry derivative (:meth:`vtol_aero.lattice.LatticeBuilder.lattice`) inverts
 nothing: it solves through :class:`LinearSystem` (differentiated through the matrix), split into
 even and odd halves on a mirror-symmetric aircraft (:class:`MirrorSystem`), and sums its induced
-velocities from the horseshoes (:func:`induced_at_mid`). Incidence, camber and deflections enter
+velocities from the horseshoes (:func:`induced_at_mid`), each trailing leg that two adjacent strips
+share summed once (:class:`Wake`). Incidence, camber and deflections enter
 the right-hand side through rotated normals (AVL's small-angle treatment).
 
 Singularities are guarded with a vortex core of radius ``core`` [m] applied to the perpendicular
@@ -42,6 +43,9 @@ __all__ = [
     "solve_circulation",
     "solve_lattice",
     "induced_at_mid",
+    "Wake",
+    "wake_normal_influence",
+    "wake_velocity",
     "LinearSystem",
     "MirrorSystem",
     "panel_forces",
@@ -226,6 +230,155 @@ class MirrorSystem(eqx.Module):
                 .at[self.centre].set(-gamma[self.centre]))
 
 
+class WakeGroup(eqx.Module):
+    """The rows of one component in a :class:`Wake` (index arrays; see there)."""
+
+    comp: int = eqx.field(static=True)
+    rows: jax.Array  # (M_g,) positions in the wake's rows of this component's points
+    nodes: jax.Array  # (P_g,) the component's trailing-leg origins (node ids)
+    other: jax.Array  # (O_g,) the panels of the other components
+    # (N_cols,) each column's two trailing legs as positions in the group's legs: its
+    # component's nodes, then the other panels' ``a`` ends, then their ``b`` ends
+    a_leg: jax.Array
+    b_leg: jax.Array
+    own: jax.Array  # (M_g, 1) each row's own panel as a column (-1 if it is not one)
+
+
+class Wake(eqx.Module):
+    """How a rebuilt lattice sums its trailing legs: each shared leg once, per component.
+
+    Within a surface's half, the horseshoe of strip s and the one of strip s + 1 at the same
+    chordwise position leave their common corner with two coincident trailing legs of opposite
+    sense, so the two legs are one vortex of the difference of the circulations: the velocity at
+    a point of the same component (the same vortex core, :func:`assemble_vortex_lattice`) comes
+    from N bound legs and about N trailing legs, where separate horseshoes have 2N. Between
+    components each horseshoe keeps its own legs, as their cores differ (the sending strip's
+    width). ``node_src`` places each trailing-leg origin (a node) as an index into
+    ``concat([a, b])``; ``cols`` are the panels summed, in the order of the influence matrix's
+    columns; ``order`` puts the groups' rows back in the order the wake was made for."""
+
+    node_src: jax.Array  # (P,) int
+    cols: jax.Array  # (N_cols,) int
+    groups: tuple[WakeGroup, ...]
+    order: jax.Array  # (M,) int
+
+    @staticmethod
+    def plan(component, nodes, rows, cols) -> Wake:
+        """The wake of the panels ``cols`` seen at the panels ``rows`` (static integer arrays);
+        ``nodes`` = (a_node, b_node, node_src) of :attr:`vtol_aero.lattice.LatticeBuilder.nodes`
+        (each panel's two nodes), or None for a node of each horseshoe corner (no merging)."""
+        component = np.asarray(component)
+        n = component.shape[0]
+        if nodes is None:
+            nodes = (np.arange(n), n + np.arange(n), np.arange(2 * n))
+        a_node, b_node, node_src = (np.asarray(x, dtype=np.int32) for x in nodes)
+        rows, cols = np.asarray(rows, dtype=np.int32), np.asarray(cols, dtype=np.int32)
+        where = np.full(n, -1, np.int32)
+        where[cols] = np.arange(cols.shape[0])
+        groups, placed = [], []
+        for comp in np.unique(component[rows]):
+            r = np.flatnonzero(component[rows] == comp).astype(np.int32)
+            same = component[cols] == comp
+            ids = np.unique(np.concatenate([a_node[cols[same]], b_node[cols[same]]]))
+            other = np.flatnonzero(component != comp).astype(np.int32)
+            slot = np.full(n, -1, np.int32)
+            slot[other] = np.arange(other.shape[0])
+            p_g, o_g = ids.shape[0], other.shape[0]
+            a_leg = np.where(same, np.searchsorted(ids, a_node[cols]), p_g + slot[cols])
+            b_leg = np.where(same, np.searchsorted(ids, b_node[cols]), p_g + o_g + slot[cols])
+            j = jnp.asarray
+            groups.append(WakeGroup(
+                comp=int(comp), rows=j(r), nodes=j(ids), other=j(other),
+                a_leg=j(a_leg.astype(np.int32)), b_leg=j(b_leg.astype(np.int32)),
+                own=j(where[rows[r]][:, None])))
+            placed.append(r)
+        order = np.empty(rows.shape[0], np.int32)
+        order[np.concatenate(placed)] = np.arange(rows.shape[0])
+        return Wake(node_src=jnp.asarray(node_src), cols=jnp.asarray(cols),
+                    groups=tuple(groups), order=jnp.asarray(order))
+
+    def legs(self, g: WakeGroup, a, b, own4, other4):
+        """Group ``g``'s trailing-leg origins (L, 3) and their cores^4 (1, L)."""
+        nodes_xyz = jnp.concatenate([a, b])[self.node_src][g.nodes]
+        xyz = jnp.concatenate([nodes_xyz, a[g.other], b[g.other]])
+        c_other = other4[g.other]
+        core4 = jnp.concatenate([jnp.broadcast_to(own4, g.nodes.shape), c_other, c_other])
+        return xyz, core4[None, :]
+
+
+def _row(v):
+    return tuple(v[:, k][None, :] for k in range(3))
+
+
+def _trailing(x, far):
+    """A trailing leg's two ends as component rows: from ``x`` (K, 3) to ``far`` downstream."""
+    x1 = _row(x)
+    return x1, (x1[0] + far, x1[1], x1[2])
+
+
+def wake_normal_influence(wake: Wake, points, normals, a, b, far, own4, other4, component):
+    """The normal-wash influence matrix (M, N_cols) of :class:`Wake` ``wake``: at ``points`` and
+    ``normals`` (M, 3), the wake's rows, of the horseshoes ``a`` -> ``b`` (N, 3) in the order of
+    its columns; ``own4`` the core^4 within a component, ``other4`` (N,) each panel's core^4
+    seen from another, ``component`` (N,) each panel's. :func:`horseshoe_normal_influence` with
+    the shared trailing legs summed once."""
+    blocks = []
+    for g in wake.groups:
+        p = tuple(points[g.rows, k][:, None] for k in range(3))
+        nrm = tuple(normals[g.rows, k][:, None] for k in range(3))
+
+        def proj(x1, x2, core4, p=p, nrm=nrm):
+            cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
+            return (cx * nrm[0] + cy * nrm[1] + cz * nrm[2]) * k
+
+        ac, bc = a[wake.cols], b[wake.cols]
+        core_b = jnp.where(component[wake.cols] == g.comp, own4, other4[wake.cols])
+        xyz, core_t = wake.legs(g, a, b, own4, other4)
+        t = proj(*_trailing(xyz, far), core_t)
+        blocks.append(proj(_row(ac), _row(bc), core_b[None, :]) + t[:, g.b_leg] - t[:, g.a_leg])
+    return jnp.concatenate(blocks)[wake.order]
+
+
+def wake_velocity(wake: Wake, points, a, b, far, own4, other4, component, weights):
+    """Velocities (M, 3, k) at ``points`` (M, 3), the wake's rows, of its horseshoes weighted by
+    each column of ``weights`` (N_cols, k).
+
+    Each leg's velocity is its factor k times the cross product of its arms, which is linear in
+    the point: (p - x1) x (p - x2) = x1 x x2 - p x (x2 - x1), and for a trailing leg along +x
+    of length far from x, far (0, -(p_z - x_z), p_y - x_y). So the sums over the legs are
+    matrix products of the factors alone (an (M, legs) array; the legs' cross products are not
+    kept) with a few weighted columns of the legs' ends."""
+    kw = weights.shape[1]
+    ac, bc = a[wake.cols], b[wake.cols]
+    bound_rhs = jnp.concatenate([jnp.cross(ac, bc)[:, :, None] * weights[:, None, :],
+                                 (bc - ac)[:, :, None] * weights[:, None, :]], axis=1)
+    bound_rhs = bound_rhs.reshape(ac.shape[0], 6 * kw)
+    cols = jnp.arange(ac.shape[0])[None, :]
+    out = []
+    for g in wake.groups:
+        pts = points[g.rows]
+        p = tuple(pts[:, k][:, None] for k in range(3))
+        core_b = jnp.where(component[wake.cols] == g.comp, own4, other4[wake.cols])
+        k_bound = _segment_parts(p, _row(ac), _row(bc), core_b[None, :])[3]
+        # a point on a bound leg (its own, at the midpoint) gets nothing from it: the cross
+        # product is zero there, but its expansion leaves a rounding error of |a| |b| eps, which
+        # the core's large factor would make 1e-9 of the velocities
+        k_bound = jnp.where(cols == g.own, 0.0, k_bound)
+        s = (k_bound @ bound_rhs).reshape(-1, 2, 3, kw)
+        v = s[:, 0] - jnp.cross(pts[:, :, None], s[:, 1], axisa=1, axisb=1, axisc=1)
+        # trailing legs, each with its net circulation: a node of the group's component
+        # gathers its two horseshoes', the other components' legs are their own
+        xyz, core_t = wake.legs(g, a, b, own4, other4)
+        sigma = (jnp.zeros((xyz.shape[0], kw), weights.dtype)
+                 .at[g.b_leg].add(weights).at[g.a_leg].add(-weights))
+        rhs = jnp.concatenate([sigma, sigma * xyz[:, 1:2], sigma * xyz[:, 2:3]], axis=1)
+        t = (_segment_parts(p, *_trailing(xyz, far), core_t)[3] @ rhs).reshape(-1, 3, kw)
+        vy = -far * (p[2] * t[:, 0] - t[:, 2])
+        vz = far * (p[1] * t[:, 0] - t[:, 1])
+        out.append(v + jnp.stack([jnp.zeros_like(vy), vy, vz], axis=1))
+    return jnp.concatenate(out)[wake.order]
+
+
 class VortexLattice(eqx.Module):
     """The lattice's arrays and its geometry-only precomputations (JAX arrays)."""
 
@@ -272,6 +425,7 @@ class VortexLattice(eqx.Module):
     core_own: jax.Array | None = None  # core radius [m] between panels of one component
     core_other: jax.Array | None = None  # (N,) core radius of each sending panel seen elsewhere
     component: jax.Array | None = None  # (N,) int
+    wake: Wake | None = None  # a rebuilt lattice's trailing legs, as its induced velocities sum
 
 
 # AVL's inter-component vortex core (its VRCOREW default): a vortex of one component seen from
@@ -304,7 +458,8 @@ _ARRAY_FIELDS = ("a", "b", "cp", "normal0", "span_dir", "hinge_axis", "theta0", 
 
 
 def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
-                            core=None, inverse: bool = False, mirror=None) -> VortexLattice:
+                            core=None, inverse: bool = False, mirror=None,
+                            nodes=None) -> VortexLattice:
     """Assemble and factorise the influence matrix of a lattice's arrays (pure JAX in the arrays:
     jit it, differentiate it; ``strip`` and ``component`` (N,) are fixed integer arrays).
 
@@ -322,7 +477,11 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
     O(N^2) a direction), and the induced velocities are summed from the horseshoes when a solve
     asks for them. ``mirror``, ``(pair, image, centre)`` index arrays of a mirror-symmetric
     lattice (:attr:`vtol_aero.lattice.LatticeBuilder.mirror`), then splits that system in two
-    (:class:`MirrorSystem`); the arrays must keep the symmetry (the builder's do)."""
+    (:class:`MirrorSystem`); the arrays must keep the symmetry (the builder's do). ``nodes``,
+    ``(a_node, b_node, node_src)`` of :attr:`vtol_aero.lattice.LatticeBuilder.nodes`, lets a
+    rebuilt lattice sum each trailing leg that adjacent strips share once (:class:`Wake`; the
+    same velocities to rounding, about half the trailing legs); ``component`` must then be a
+    concrete (numpy) array, as the builder's is."""
     j = jnp.asarray
     a, b, cp = j(arrays["a"]), j(arrays["b"]), j(arrays["cp"])
     mid = 0.5 * (a + b)
@@ -334,17 +493,16 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         own = 0.01 * jnp.min(jnp.sqrt(jnp.sum(leg * leg, axis=1)))
         width = jnp.sqrt(jnp.sum(leg[:, 1:] ** 2, axis=1))
         other = jnp.maximum(COMPONENT_CORE_WIDTHS * width, own)
-        component = jnp.asarray(component)
-        same = component[:, None] == component[None, :]
-        core4 = jnp.where(same, own**4, other[None, :] ** 4)
     else:
         own = jnp.asarray(core, dtype=float)
         other = jnp.full(a.shape[0], own)
-        core4 = own**4
 
     n0 = j(arrays["normal0"])
-    lu = piv = w_mid = response = system = None
+    lu = piv = w_mid = response = system = wake = None
     if inverse:
+        comp = jnp.asarray(component)
+        core4 = (jnp.where(comp[:, None] == comp[None, :], own**4, other[None, :] ** 4)
+                 if core is None else own**4)
         aic = horseshoe_normal_influence(cp, n0, a, b, far, core4)
         lu, piv = jax.scipy.linalg.lu_factor(aic)
         # (3N, N), x y z blocks
@@ -352,18 +510,22 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
                                  for c in range(3)])
         inv = jax.scipy.linalg.lu_solve((lu, piv), jnp.eye(aic.shape[0]))
         response = jnp.concatenate([inv, w_mid @ inv])
-    elif mirror is None:
-        system = LinearSystem.of(horseshoe_normal_influence(cp, n0, a, b, far, core4))
     else:
-        pair, image, centre = (np.asarray(m, dtype=np.int32) for m in mirror)
-        rows = np.concatenate([pair, centre])
-        cols = np.concatenate([pair, image, centre])
+        comp = np.asarray(component)
+        n = comp.shape[0]
+        if mirror is None:
+            rows = cols = np.arange(n)
+        else:
+            pair, image, centre = (np.asarray(m, dtype=np.int32) for m in mirror)
+            rows = np.concatenate([pair, centre])
+            cols = np.concatenate([pair, image, centre])
+        m = wake_normal_influence(Wake.plan(comp, nodes, rows, cols), cp[rows], n0[rows],
+                                  a, b, far, own**4, other**4, jnp.asarray(comp))
+        wake = Wake.plan(comp, nodes, rows, np.arange(n))
+    if mirror is None and not inverse:
+        system = LinearSystem.of(m)
+    elif not inverse:
         k = pair.shape[0]
-        comp = jnp.asarray(component)
-        c4 = (core4 if core is not None else
-              jnp.where(comp[rows][:, None] == comp[cols][None, :], own**4,
-                        other[cols][None, :] ** 4))
-        m = horseshoe_normal_influence(cp[rows], n0[rows], a[cols], b[cols], far, c4)
         system = MirrorSystem(
             pair=jnp.asarray(pair), image=jnp.asarray(image), centre=jnp.asarray(centre),
             even=LinearSystem.of(m[:k, :k] + m[:k, k:2 * k]),
@@ -382,7 +544,7 @@ def assemble_vortex_lattice(arrays: dict, strip, component, n_strips: int,
         n_strips=int(n_strips),
         response=response,
         system=system, far=far, core_own=own, core_other=other,
-        component=jnp.asarray(component, dtype=jnp.int32),
+        component=jnp.asarray(component, dtype=jnp.int32), wake=wake,
     )
 
 
@@ -434,9 +596,9 @@ def solve_circulation(vl: VortexLattice, v_cp, theta):
 
 def induced_at_mid(vl: VortexLattice, gamma):
     """Velocity (N, 3) that circulations ``gamma`` (N,) induce at the bound-leg midpoints [m/s]:
-    the stored matrix of a fixed lattice, or, on a rebuilt one, summed from the horseshoes in one
-    pass (on a mirrored lattice only at the rows of :class:`MirrorSystem`, the images reflected).
-    """
+    the stored matrix of a fixed lattice, or, on a rebuilt one, summed from the horseshoes
+    (:func:`wake_velocity`; on a mirrored lattice only at the rows of :class:`MirrorSystem`, the
+    images reflected)."""
     if vl.w_mid is not None:
         return (vl.w_mid @ gamma).reshape(3, -1).T
     n = gamma.shape[0]
@@ -444,26 +606,14 @@ def induced_at_mid(vl: VortexLattice, gamma):
     rows = jnp.arange(n) if mirror is None else mirror.rows
     weights = (gamma[:, None] if mirror is None
                else jnp.stack([gamma, mirror.reflected(gamma)], axis=1))
-    same = vl.component[rows][:, None] == vl.component[None, :]
-    core4 = jnp.where(same, vl.core_own**4, vl.core_other[None, :] ** 4)
-    v = _horseshoe_sums(vl.mid[rows], vl.a, vl.b, vl.far, core4, weights)  # (M, 3, k)
+    v = wake_velocity(vl.wake, vl.mid[rows], vl.a, vl.b, vl.far, vl.core_own**4,
+                      vl.core_other**4, vl.component, weights)  # (M, 3, k)
     if mirror is None:
         return v[:, :, 0]
     k = mirror.pair.shape[0]
     flip = jnp.array([1.0, -1.0, 1.0])
     return (jnp.zeros((n, 3), v.dtype).at[rows].set(v[:, :, 0])
             .at[mirror.image].set(v[:k, :, 1] * flip))
-
-
-def _horseshoe_sums(points, a, b, far, core4, weights):
-    """Velocities (M, 3, k) at ``points`` (M, 3) of the N horseshoes weighted by each column of
-    ``weights`` (N, k): the three components share each leg's cross product and factor."""
-    p, legs = _horseshoe_legs(points, a, b, far)
-    tx = ty = tz = 0.0
-    for x1, x2 in legs:
-        cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
-        tx, ty, tz = tx + cx * k, ty + cy * k, tz + cz * k
-    return jnp.stack([tx @ weights, ty @ weights, tz @ weights], axis=1)
 
 
 def solve_lattice(vl: VortexLattice, v_cp, theta):
