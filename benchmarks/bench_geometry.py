@@ -8,7 +8,8 @@ alpha 5 deg, its span changed before every solve. Rows:
 
 - vtol-aero, ``LatticeBuilder`` jitted: sections -> panels -> influence matrix -> LU -> solve ->
   forces, one compiled program (``vtol_aero.lattice``; the wing is mirrored, so its system is
-  solved as even and odd halves, ``vtol_aero.vlm.MirrorSystem``); then the same to the
+  solved as even and odd halves, ``vtol_aero.vlm.MirrorSystem``, and the trailing legs that
+  adjacent strips share are summed once, ``vtol_aero.vlm.Wake``); then the same to the
   circulations only, and two baselines in this process: the full system (``mirror=False``) and
   OpenBLAS with its default of a thread a core (``import vtol_aero`` sets one,
   ``vtol_aero.threads``); then its gradient with respect to span, chord, twist, sweep and

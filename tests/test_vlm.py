@@ -275,3 +275,29 @@ def test_a_surface_off_the_plane_with_no_mirror_leaves_the_lattice_unsplit():
     fixed = build_vortex_lattice(b.geometry())
     lu_only = eqx.tree_at(lambda v: v.response, fixed, None, is_leaf=lambda x: x is None)
     _same_solution(rebuilt, lu_only, seed=2, onset=[15.0, -2.0, 1.0])
+
+
+def test_a_component_of_two_surfaces_and_one_given_core_solve_as_the_fixed_lattice():
+    """Trailing legs shared within each surface's half (vtol_aero.vlm.Wake) where a component
+    spans two surfaces (a wing and its winglets, AVL's COMPONENT) beside a tail of its own, with
+    the default cores and with one core for every pair: the rebuilt lattice against the fixed
+    lattice's separate horseshoes."""
+    import equinox as eqx
+
+    from vtol_aero.lattice import LatticeBuilder
+
+    d = wing_dict(span=6.0, panels_chord=3, panels_span=5)
+    d["surface"][0]["component"] = "main"
+    d["surface"] += [
+        {"name": "winglet", "mirror": True, "panels_chord": 2, "panels_span": 1,
+         "component": "main", "section": [{"le": [0.2, 3.0, 0.0], "chord": 0.4},
+                                          {"le": [0.4, 3.0, 0.6], "chord": 0.3}]},
+        {"name": "tail", "mirror": True, "panels_chord": 2, "panels_span": 3,
+         "section": [{"le": [3.0, 0.0, 0.0], "chord": 0.5}, {"le": [3.1, 1.0, 0.0], "chord": 0.4}]}]
+    b = LatticeBuilder(vtol_aero.parse_aircraft(d))
+    assert b.mirror is not None and len(np.unique(b.component)) == 2
+    for core in (None, 0.01):
+        rebuilt = jax.jit(lambda p, core=core: b.lattice(p, core=core))(b.params)
+        fixed = build_vortex_lattice(b.geometry(), core=core)
+        lu_only = eqx.tree_at(lambda v: v.response, fixed, None, is_leaf=lambda x: x is None)
+        _same_solution(rebuilt, lu_only, seed=5, onset=[15.0, 2.0, 1.0])

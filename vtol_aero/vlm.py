@@ -322,6 +322,7 @@ def wake_normal_influence(wake: Wake, points, normals, a, b, far, own4, other4, 
     its columns; ``own4`` the core^4 within a component, ``other4`` (N,) each panel's core^4
     seen from another, ``component`` (N,) each panel's. :func:`horseshoe_normal_influence` with
     the shared trailing legs summed once."""
+    ac, bc = _row(a[wake.cols]), _row(b[wake.cols])
     blocks = []
     for g in wake.groups:
         p = tuple(points[g.rows, k][:, None] for k in range(3))
@@ -331,17 +332,17 @@ def wake_normal_influence(wake: Wake, points, normals, a, b, far, own4, other4, 
             cx, cy, cz, k = _segment_parts(p, x1, x2, core4)
             return (cx * nrm[0] + cy * nrm[1] + cz * nrm[2]) * k
 
-        ac, bc = a[wake.cols], b[wake.cols]
         core_b = jnp.where(component[wake.cols] == g.comp, own4, other4[wake.cols])
         xyz, core_t = wake.legs(g, a, b, own4, other4)
         t = proj(*_trailing(xyz, far), core_t)
-        blocks.append(proj(_row(ac), _row(bc), core_b[None, :]) + t[:, g.b_leg] - t[:, g.a_leg])
+        blocks.append(proj(ac, bc, core_b[None, :]) + t[:, g.b_leg] - t[:, g.a_leg])
     return jnp.concatenate(blocks)[wake.order]
 
 
-def wake_velocity(wake: Wake, points, a, b, far, own4, other4, component, weights):
-    """Velocities (M, 3, k) at ``points`` (M, 3), the wake's rows, of its horseshoes weighted by
-    each column of ``weights`` (N_cols, k).
+def wake_velocity(wake: Wake, mid, a, b, far, own4, other4, component, weights):
+    """Velocities (M, 3, k) at ``mid`` (M, 3), the bound-leg midpoints of the wake's rows, of
+    its horseshoes weighted by each column of ``weights`` (N_cols, k); a row's own bound leg,
+    which passes through its midpoint, gives it nothing.
 
     Each leg's velocity is its factor k times the cross product of its arms, which is linear in
     the point: (p - x1) x (p - x2) = x1 x x2 - p x (x2 - x1), and for a trailing leg along +x
@@ -356,7 +357,7 @@ def wake_velocity(wake: Wake, points, a, b, far, own4, other4, component, weight
     cols = jnp.arange(ac.shape[0])[None, :]
     out = []
     for g in wake.groups:
-        pts = points[g.rows]
+        pts = mid[g.rows]
         p = tuple(pts[:, k][:, None] for k in range(3))
         core_b = jnp.where(component[wake.cols] == g.comp, own4, other4[wake.cols])
         k_bound = _segment_parts(p, _row(ac), _row(bc), core_b[None, :])[3]
