@@ -455,8 +455,8 @@ class LatticeBuilder:
         Such a lattice is made for a rebuild per solve (a geometry derivative): it keeps no
         inverse, and each solve sums its induced velocities from the horseshoes. Evaluated many
         times at one geometry it is slower than a model built from the changed aircraft file
-        (the default aircraft, one point: 0.9-1.0 ms against 0.49 ms with the fixed lattice's
-        stored response)."""
+        (the default aircraft, one point's coefficients: 0.83 ms against 0.49 ms with the fixed
+        lattice's stored response; 0.92 ms before the shared trailing legs of vlm.Wake)."""
         from .vlm import assemble_vortex_lattice
 
         return assemble_vortex_lattice(self.arrays(params), self.strip, self.component,
