@@ -408,8 +408,8 @@ class VortexLattice(eqx.Module):
     aic_piv: jax.Array | None
     # (3N, N): row k N + i = velocity component k at bound midpoint i per unit circulation j (a
     # plain matrix, so an evaluation is one matrix-vector product); None on a rebuilt lattice,
-    # whose induced velocities are summed from the horseshoes at each solve (one pass over the
-    # panels instead of three matrices to build for one product)
+    # whose induced velocities are summed from the horseshoes at each solve (``wake``:
+    # wake_velocity, instead of three matrices to build for one product)
     w_mid: jax.Array | None
     n_strips: int = eqx.field(static=True)
     # (4N, N), for a lattice whose geometry stays fixed (None for one rebuilt in a derivative):
