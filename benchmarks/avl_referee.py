@@ -14,8 +14,8 @@ the tail plane 0.06 m lower and on the fin root in the wing's plane (the junctio
 wing alone, the default aircraft's lifting surfaces exported with ``vtol-aero export-avl``, and
 three of AVL's own sample aircraft (``tests/data/avl_samples``: Vanilla, the Supra glider and
 the 737-800, re-typed with NACA sections for the airfoil files they name).
-Span efficiency ``e`` (Trefftz plane, alpha = 0) is meaningful for the wing alone; for a whole
-aircraft it mixes the tail's and fin's wakes with the wing's.
+Span efficiency ``e`` is from the Trefftz plane at alpha = 0 in both codes (AVL's
+CLff^2 / (pi AR CDff)), for the whole aircraft: every surface's wake.
 """
 
 from __future__ import annotations

@@ -377,10 +377,12 @@ def _avl(path):
     return avl_derivatives(path)
 
 
-# the issue's targets: 2 % on lift slopes, 4 % on moment and control derivatives
+# the issue's targets: 2 % on lift slopes, 4 % on moment and control derivatives and span
+# efficiency (e: Trefftz plane, alpha = 0; before its strips were seen as AVL's TPFORC sees them,
+# 2026-12-22, Vanilla's was 9.6 % and the 737's 4.7 % above AVL's)
 TOLERANCE = {"CL": 0.02, "CLa": 0.02, "Cm": 0.04, "Cma": 0.04, "CYb": 0.04, "Cnb": 0.04,
              "dCL/delevator": 0.04, "dCm/delevator": 0.04, "dCl/daileron": 0.04,
-             "dCY/drudder": 0.04, "dCn/drudder": 0.04}
+             "dCY/drudder": 0.04, "dCn/drudder": 0.04, "e": 0.04}
 
 
 def test_referee_aircraft_agrees_with_avl():
@@ -561,7 +563,7 @@ def test_avl_sample_737_agrees_with_avl():
     # it was read (2026-12-22), that surface shed a wake here and CY_beta was 20 %, Cn_beta 31 %
     # from AVL's
     keys = ("CL", "CLa", "Cma", "CYb", "Cnb", "dCL/delevator", "dCm/delevator", "dCl/daileron",
-            "dCY/drudder", "dCn/drudder")
+            "dCY/drudder", "dCn/drudder", "e")
     path = SAMPLES / "b737.avl"
     avl, ours = _avl(path), _derivatives(vtol_aero.LowFidelityModel(_load(path)))
     bad = {k: (ours[k], avl[k]) for k in keys if abs(ours[k] - avl[k]) > TOLERANCE[k] * abs(

@@ -57,7 +57,9 @@ def test_lift_slope_converges_with_mesh():
 
 
 def test_elliptic_wing_span_efficiency():
-    # An elliptic planform carries an elliptic load: Trefftz-plane e = 1 (AVL's lattice: 1.014)
+    # An elliptic planform carries an elliptic load: Trefftz-plane e = 1 (AVL on this lattice,
+    # exported: 1.0008; with the normal wash taken at the strips' middles instead of their
+    # control points, as before 2026-12-22, 1.013 here)
     c0, b = 1.0, 8.0
     th = np.linspace(0, np.pi / 2, 31)
     chords = np.maximum(c0 * np.cos(th), 1e-3)
@@ -73,7 +75,7 @@ def test_elliptic_wing_span_efficiency():
     q = 0.5 * 1.225 * 100.0
     cl, cdi = lift / (q * area), drag / (q * area)
     e = cl**2 / (np.pi * (b**2 / area) * cdi)
-    assert float(e) == pytest.approx(1.0, abs=0.03)
+    assert float(e) == pytest.approx(1.0, abs=0.005)
 
 
 def test_biot_savart_infinite_line_limit():

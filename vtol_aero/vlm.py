@@ -675,23 +675,36 @@ def panel_forces(vl: VortexLattice, gamma, v_mid_onset, rho, v_induced=None):
 def trefftz_plane(vl: VortexLattice, gamma, rho, speed):
     """Far-field lift and induced drag in the Trefftz plane (planar wake along x).
 
-    Each strip sheds its total circulation from its two edges; the normal wash at each strip's
-    centre follows from 2-D Biot-Savart. Returns (lift [N], induced drag [N]).
+    Each strip sheds its total circulation from the two ends of its last (aftmost) bound leg;
+    the normal wash is taken at the strip's control point (its spanwise station, which on a
+    non-uniform spacing is not the strip's middle) from 2-D Biot-Savart. As in AVL's
+    ``TPFORC``, a trailing vortex of another component is seen through a core of
+    :data:`COMPONENT_CORE_WIDTHS` of its strip's width in the (y, z) plane (the R^4 kernel), and
+    one of the same component through none: a tail whose wake lies on the wing's (a tail plane in
+    the wing's plane) then does not meet the wing's trailing vortices at a near-singular
+    distance. Returns (lift [N], induced drag [N]).
     """
     n_s = vl.n_strips
     g = jax.ops.segment_sum(gamma, vl.strip, num_segments=n_s)
-    first = jax.ops.segment_min(jnp.arange(gamma.shape[0]), vl.strip, num_segments=n_s)
-    ya = vl.a[first][:, 1:]  # strip edges in the (y, z) plane
-    yb = vl.b[first][:, 1:]
-    yc = 0.5 * (ya + yb)
+    last = jax.ops.segment_max(jnp.arange(gamma.shape[0]), vl.strip, num_segments=n_s)
+    ya = vl.a[last][:, 1:]  # strip edges in the (y, z) plane
+    yb = vl.b[last][:, 1:]
+    yc = vl.cp[last][:, 1:]
     ds = yb - ya
     width = jnp.linalg.norm(ds, axis=1)
     nrm = jnp.stack([-ds[:, 1], ds[:, 0]], axis=1) / width[:, None]  # x_hat cross span
+    if vl.component is None:
+        core4 = jnp.zeros((n_s, n_s))
+    else:
+        comp = vl.component[last]
+        core4 = jnp.where(comp[:, None] == comp[None, :], 0.0,
+                          (COMPONENT_CORE_WIDTHS * width[None, :]) ** 4)
 
     def vel(q, p):  # 2-D velocity at q of a unit vortex along +x at p
         d = q - p
         r2 = jnp.sum(d * d, axis=-1)
-        return jnp.stack([-d[..., 1], d[..., 0]], axis=-1) / (2 * jnp.pi * r2[..., None])
+        return (jnp.stack([-d[..., 1], d[..., 0]], axis=-1)
+                / (2 * jnp.pi * jnp.sqrt(r2 * r2 + core4)[..., None]))
 
     v = jnp.einsum("j,ijk->ik", g, vel(yc[:, None], yb[None]) - vel(yc[:, None], ya[None]))
     wn = jnp.sum(v * nrm, axis=1)
