@@ -561,12 +561,12 @@ def test_avl_sample_737_agrees_with_avl():
     # nine surfaces of one component (wing, stab, fin, a flat three-surface fuselage); its slats
     # are left out (leading-edge controls, noted). Its lower fuselage surface is NOWAKE: before
     # it was read (2026-12-22), that surface shed a wake here and CY_beta was 20 %, Cn_beta 31 %
-    # from AVL's
-    keys = ("CL", "CLa", "Cma", "CYb", "Cnb", "dCL/delevator", "dCm/delevator", "dCl/daileron",
-            "dCY/drudder", "dCn/drudder", "e")
+    # from AVL's; its Cm and Cm per degree of flap were 60 and 14 % off until its strips were
+    # laid out as AVL's (2026-12-22: section Nspan, stretched edges, stations before SCALE)
+    tol = dict(TOLERANCE, **{"dCL/dflap": 0.04, "dCm/dflap": 0.04})
     path = SAMPLES / "b737.avl"
     avl, ours = _avl(path), _derivatives(vtol_aero.LowFidelityModel(_load(path)))
-    bad = {k: (ours[k], avl[k]) for k in keys if abs(ours[k] - avl[k]) > TOLERANCE[k] * abs(
+    bad = {k: (ours[k], avl[k]) for k, t in tol.items() if abs(ours[k] - avl[k]) > t * abs(
         avl[k])}
     assert not bad, bad
 
@@ -601,3 +601,123 @@ CLAF
         avl, ours = _avl(p), _derivatives(vtol_aero.LowFidelityModel(_load(p)))
         for k in ("CL", "CLa", "Cm"):
             assert ours[k] == pytest.approx(avl[k], rel=TOLERANCE[k]), (claf, k, ours[k], avl[k])
+
+
+@pytest.mark.slow  # the fast tier keeps the referee aircraft and the round trip
+@pytest.mark.parametrize("sample", ["b737.avl", "supra.avl"])
+def test_strips_sit_where_avl_puts_them(sample):
+    # AVL's own strip stations (optvl's get_strip_forces: each strip's leading edge at its
+    # control station) for surfaces laid out three ways: the surface's Nspan stretched between
+    # sections (MAKESURF's "fudge"), over the arc before SCALE (the 737's wing, the Supra's), and
+    # each section's own Nspan Sspace (the 737's fuselage surfaces). Until 2026-12-22 only the
+    # nearest edge moved onto a section and the sections' Nspan were summed over the surface:
+    # the 737's Cm was 60 % from AVL's, 2 % now
+    optvl = pytest.importorskip("optvl")
+    from vtol_aero.lattice import build_lattice_geometry
+
+    path = SAMPLES / sample
+    geom = build_lattice_geometry(_load(path))
+    s = optvl.OVLSolver(geo_file=str(path), debug=False)
+    s.set_constraint("alpha", "alpha", 0.0)
+    s.execute_run()
+    strips = s.get_strip_forces()
+    first = np.array([np.flatnonzero(geom.strip == j)[0] for j in range(geom.n_strips)])
+    station = geom.cp[first]  # every panel of a strip has its control point at its station
+    for i, name in enumerate(geom.surface_names):
+        ours = station[(geom.strip_surface == i) & (station[:, 1] >= -1e-12)]
+        avl = strips[name]
+        order = np.argsort(ours[:, 1] + ours[:, 2])  # along the span (y, or z for a fin)
+        theirs = np.stack([avl["Y LE"], avl["Z LE"]], axis=1)
+        theirs = theirs[np.argsort(theirs[:, 0] + theirs[:, 1])]
+        np.testing.assert_allclose(ours[order][:, 1:], theirs, rtol=0, atol=1e-5 * 113.0,
+                                   err_msg=name)
+
+
+def test_section_strip_counts_lay_out_each_interval(tmp_path):
+    # AVL's section Nspan Sspace: each interval gets its own count and spacing (avl_doc.txt)
+    text = HEADER + """SURFACE
+Wing
+4 0.0
+SECTION
+0.0 0.0 0.0 0.5 0.0 2 0.0
+SECTION
+0.0 1.0 0.0 0.5 0.0 3 1.0
+SECTION
+0.0 2.0 0.0 0.5 0.0
+"""
+    ac = _load(_write(tmp_path, text))
+    srf = ac.surfaces[0]
+    assert srf.panels_span == 5
+    assert srf.interval_spacing == ((2, "uniform"), (3, "cosine"))
+    from vtol_aero.lattice import build_lattice_geometry
+
+    geom = build_lattice_geometry(ac)
+    first = np.array([np.flatnonzero(geom.strip == j)[0] for j in range(geom.n_strips)])
+    edges = np.unique(np.round(np.concatenate([geom.a[first, 1], geom.b[first, 1]]), 12))
+    cosine = 1.0 + 0.5 * (1.0 - np.cos(np.pi * np.arange(4) / 3))
+    np.testing.assert_allclose(edges, [0.0, 0.5, *cosine], rtol=0, atol=1e-12)
+    # the export writes them back per section, and reads in as the same lattice
+    again = _load(_write(tmp_path, write_avl(ac), "again.avl"))
+    assert again.surfaces[0].interval_spacing == srf.interval_spacing
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"section": 2, "panels_span": 2}, "last section"),
+    ({"section": 2, "spacing_span": "sine"}, "beside the section's own panels_span"),
+    ({"surface_panels_span": 8}, "on the surface .spaced over all of it. or on each section"),
+    ({"drop": 1}, "every section but the last"),
+    ({"stations": [0.0, 0.7, 0.5]}, "rising from 0 to 1"),
+    ({"stations": [0.0, 1.0]}, "3 numbers"),
+])
+def test_bad_strip_layouts_say_what_to_fix(change, words):
+    d = wing_dict(span=4.0)
+    srf = d["surface"][0]
+    srf.pop("panels_span", None)
+    srf["section"] = [{"le": [0.0, y, 0.0], "chord": 0.5} for y in (0.0, 1.0, 2.0)]
+    for sec in srf["section"][:2]:
+        sec["panels_span"] = 3
+    if "section" in change:
+        k = change["section"]
+        srf["section"][k].update({x: v for x, v in change.items() if x != "section"})
+    if "surface_panels_span" in change:
+        srf["panels_span"] = change["surface_panels_span"]
+    if "drop" in change:
+        del srf["section"][change["drop"]]["panels_span"]
+    if "stations" in change:
+        for sec in srf["section"]:
+            sec.pop("panels_span", None)
+        srf["spacing_stations"] = change["stations"]
+    with pytest.raises(AircraftFileError, match=words):
+        parse_aircraft(d)
+
+
+def test_too_few_strips_for_the_sections_says_so():
+    d = wing_dict(span=4.0, panels_span=2)
+    d["surface"][0]["section"] = [{"le": [0.0, y, 0.0], "chord": 0.5} for y in (0, 1, 1.5, 2)]
+    from vtol_aero.lattice import build_lattice_geometry
+
+    with pytest.raises(ValueError, match="2 strips cannot give each of its 2 inner sections"):
+        build_lattice_geometry(parse_aircraft(d))
+
+
+def test_scale_keeps_avls_stations_and_the_export_says_it_cannot(tmp_path):
+    # SCALE 1 1 0.1 on a wing with a kink up: AVL picks each section's strip edge over the arc
+    # of the unscaled coordinates (MAKESURF's YZLEN), so the import keeps those fractions
+    text = HEADER + """SURFACE
+Wing
+4 1.0 8 1.0
+SCALE
+1.0 1.0 0.1
+SECTION
+0.0 0.0 0.0 0.5 0.0
+SECTION
+0.0 1.0 3.0 0.5 0.0
+SECTION
+0.0 2.0 3.0 0.5 0.0
+"""
+    ac = _load(_write(tmp_path, text))
+    arc = math.hypot(1.0, 3.0)
+    np.testing.assert_allclose(ac.surfaces[0].spacing_stations, [0, arc / (arc + 1), 1],
+                               rtol=0, atol=1e-12)
+    with pytest.warns(UserWarning, match="spacing_stations .* which AVL cannot be told"):
+        write_avl(ac)

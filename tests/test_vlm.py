@@ -58,8 +58,8 @@ def test_lift_slope_converges_with_mesh():
 
 def test_elliptic_wing_span_efficiency():
     # An elliptic planform carries an elliptic load: Trefftz-plane e = 1 (AVL on this lattice,
-    # exported: 1.0008; with the normal wash taken at the strips' middles instead of their
-    # control points, as before 2026-12-22, 1.013 here)
+    # exported: 1.000789, as here; with the normal wash taken at the strips' middles instead of
+    # their control points, as before 2026-12-22, 1.013 here)
     c0, b = 1.0, 8.0
     th = np.linspace(0, np.pi / 2, 31)
     chords = np.maximum(c0 * np.cos(th), 1e-3)
@@ -137,6 +137,32 @@ def test_a_rebuilt_lattice_equals_the_one_built_from_the_changed_file():
                       "strip_width", "strip_center", "corners"):
             np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12,
                                        err_msg=f"{change}: {field}")
+
+
+@pytest.mark.parametrize("layout", ["surface", "sections"])
+def test_a_rebuilt_lattice_moves_its_strips_with_an_inner_section(layout):
+    """A wing of three sections, laid out by the surface's spacing (stretched between sections,
+    as AVL's MAKESURF does) or by each section's own strip count (AVL's section Nspan): moving the
+    middle section gives, rebuilt in JAX, the panels of the file with that section moved."""
+    from vtol_aero.lattice import LatticeBuilder
+
+    def wing(y_mid):
+        d = wing_dict(span=6.0, panels_chord=3, panels_span=9, sections=[
+            {"le": [0.0, 0.0, 0.0], "chord": 1.0}, {"le": [0.1, y_mid, 0.05], "chord": 0.8},
+            {"le": [0.3, 3.0, 0.2], "chord": 0.5}])
+        if layout == "sections":
+            del d["surface"][0]["panels_span"]
+            d["surface"][0]["section"][0].update(panels_span=4, spacing_span=-2.0)
+            d["surface"][0]["section"][1].update(panels_span=5, spacing_span="cosine")
+        return vtol_aero.parse_aircraft(d)
+
+    b = LatticeBuilder(wing(1.2))
+    p = b.planform("wing")
+    p["wing"] = dict(p["wing"], le=jnp.asarray(p["wing"]["le"]).at[1, 1].add(0.07))
+    got, want = b.geometry(p), build_lattice_geometry(wing(1.27))
+    for field in ("a", "b", "cp", "strip_chord", "strip_width", "corners"):
+        np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12,
+                                   err_msg=field)
 
 
 def test_geometry_derivatives_of_the_loads_match_finite_differences():

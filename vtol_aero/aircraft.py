@@ -103,6 +103,10 @@ class Section:
     # incidence added to the twist [rad]: the computed zero-lift angle minus thin-airfoil
     # theory's for the mean line (0 unless the polar is computed)
     incidence_shift: float = 0.0
+    # the strips from this section to the next and their spacing (AVL's section Nspan Sspace);
+    # None: the surface's panels_span and spacing_span cover the whole surface
+    panels_span: int | None = None
+    spacing_span: str | float | None = None
 
 
 @dataclass(frozen=True)
@@ -142,10 +146,23 @@ class Surface:
     # False: the surface sheds no wake (AVL's NOWAKE, for a fuselage's flat surfaces): each
     # strip's circulations sum to zero, which replaces its last panel's flow tangency
     wake: bool = True
+    # the sections' stations (0 ... 1) that the surface's spanwise spacing is laid over, to pick
+    # the strip edge each section takes; None: their arc length in y-z. AVL lays it over the arc
+    # of the coordinates before SCALE, which the import keeps here when SCALE stretches y and z
+    # differently (AVL's 737 sample: its Cm moves 16 % between the two)
+    spacing_stations: tuple[float, ...] | None = None
 
     @property
     def naca(self) -> str | None:
         return self.airfoil.naca
+
+    @property
+    def interval_spacing(self) -> tuple[tuple[int, str | float], ...] | None:
+        """(strips, spacing) of each interval between sections where the sections give them
+        (AVL's section Nspan Sspace); None where the surface's cover it whole."""
+        if self.sections[0].panels_span is None:
+            return None
+        return tuple((sec.panels_span, sec.spacing_span) for sec in self.sections[:-1])
 
     def section_airfoil(self, i: int) -> Airfoil:
         return self.sections[i].airfoil or self.airfoil
@@ -510,7 +527,7 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
     _check_keys(
         t, ctx, {"name", "section"},
         {"mirror", "panels_chord", "panels_span", "spacing_span", "spacing_chord", "airfoil",
-         "polar", "control", "component", "wake"},
+         "polar", "control", "component", "wake", "spacing_stations"},
     )
     name = _string(t, "name", ctx)
     ctx = _Ctx(ctx.source, f"surface '{name}'")
@@ -530,7 +547,8 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
     sections = []
     for i, s in enumerate(sections_raw):
         sctx = ctx.sub(f"section[{i}]")
-        _check_keys(s, sctx, {"le", "chord"}, {"twist_deg", "airfoil", "claf", "polar"})
+        _check_keys(s, sctx, {"le", "chord"}, {"twist_deg", "airfoil", "claf", "polar",
+                                                "panels_span", "spacing_span"})
         polar = (None, None, None)
         if "polar" in s:
             polar = _parse_polar(s["polar"], sctx.sub("polar"), (cd0, cd2, cl_max))
@@ -542,6 +560,10 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
                      if "airfoil" in s else None),
             claf=_number(s, "claf", sctx, default=1.0, lo=0.5, hi=2.0),
             cd0=polar[0], cd2=polar[1], cl_max=polar[2],
+            panels_span=(_integer(s, "panels_span", sctx, hi=400, default=1)
+                         if "panels_span" in s else None),
+            spacing_span=(_spacing(s, "spacing_span", sctx, "cosine")
+                          if "spacing_span" in s else None),
         ))
         if polar_from:
             reynolds = air.density * polar_speed * sections[-1].chord / air.viscosity
@@ -557,6 +579,8 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
                            f"z from section[{i}] ({list(a.le)}); sections that differ only in x "
                            "span nothing", "give the sections distinct spanwise (y) or, for a "
                            "fin, vertical (z) positions")
+    sections, panels_span = _interval_spacing(t, sections, ctx)
+    stations = _stations(t, sections, ctx)
     controls = []
     for i, c in enumerate(t.get("control", [])):
         cctx = ctx.sub(f"control[{i}]")
@@ -592,7 +616,7 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
         name=name,
         mirror=_bool(t, "mirror", ctx, False),
         panels_chord=_integer(t, "panels_chord", ctx, hi=64, default=6),
-        panels_span=_integer(t, "panels_span", ctx, hi=400, default=12),
+        panels_span=panels_span,
         spacing_span=_spacing(t, "spacing_span", ctx, "cosine"),
         spacing_chord=_spacing(t, "spacing_chord", ctx, "uniform"),
         airfoil=airfoil,
@@ -604,7 +628,63 @@ def _parse_surface(t: dict, ctx: _Ctx, reference: Reference, air: Air) -> Surfac
         component=str(component),
         polar_from=polar_from,
         wake=_bool(t, "wake", ctx, True),
+        spacing_stations=stations,
     )
+
+
+def _stations(t: dict, sections: list[Section], ctx: _Ctx) -> tuple[float, ...] | None:
+    """``spacing_stations``: one number per section, from 0 to 1, increasing."""
+    if "spacing_stations" not in t:
+        return None
+    v = t["spacing_stations"]
+    ok = (isinstance(v, list) and len(v) == len(sections)
+          and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v))
+    if ok:
+        x = np.asarray(v, dtype=float)
+        ok = x[0] == 0.0 and x[-1] == 1.0 and bool(np.all(np.diff(x) > 0))
+    if not ok:
+        raise ctx.fail("spacing_stations", v, f"{len(sections)} numbers (one per section) "
+                       "rising from 0 to 1", "give each section's station, or leave the key "
+                       "out (the sections' arc length)")
+    if any(sec.panels_span is not None for sec in sections):
+        raise ctx.fail("spacing_stations", v, "stations for the surface's own panels_span",
+                       "leave them out: each section's panels_span lays out its own interval")
+    return tuple(float(x) for x in v)
+
+
+def _interval_spacing(t: dict, sections: list[Section], ctx: _Ctx):
+    """The surface's strips: its own ``panels_span`` over the whole surface, or each section's
+    ``panels_span`` (and ``spacing_span``) for the interval to the next one, as AVL's section
+    Nspan Sspace (then the surface's is their sum). Returns the sections, each interval's spacing
+    filled in, and the surface's strip count."""
+    given = [i for i, sec in enumerate(sections) if sec.panels_span is not None]
+    spaced = [i for i, sec in enumerate(sections) if sec.spacing_span is not None]
+    for i in spaced:
+        if sections[i].panels_span is None:
+            raise ctx.fail(f"section[{i}].spacing_span", sections[i].spacing_span,
+                           "a spacing beside the section's own panels_span",
+                           f"give section[{i}] a panels_span too, or set spacing_span on the "
+                           "surface")
+    if not given:
+        return sections, _integer(t, "panels_span", ctx, hi=400, default=12)
+    last = len(sections) - 1
+    if last in given:
+        raise ctx.fail(f"section[{last}].panels_span", sections[last].panels_span,
+                       "no strip count on the last section (a section's panels_span covers the "
+                       "interval to the next section)", "remove it from the last section")
+    if "panels_span" in t:
+        raise ctx.fail("panels_span", t["panels_span"], "the strips given once: on the surface "
+                       "(spaced over all of it) or on each section (its interval)",
+                       "remove the surface's panels_span, or the sections'")
+    missing = [i for i in range(last) if i not in given]
+    if missing:
+        raise ctx.fail(f"section[{missing[0]}].panels_span", "nothing", "a strip count on every "
+                       "section but the last, once one section gives one",
+                       f"give section[{missing[0]}] a panels_span")
+    kind = _spacing(t, "spacing_span", ctx, "cosine")
+    sections = [s if s.spacing_span is not None or i == last
+                else dataclasses.replace(s, spacing_span=kind) for i, s in enumerate(sections)]
+    return sections, sum(s.panels_span for s in sections[:-1])
 
 
 _ROTOR_SECTION_KEYS = {"cl0", "cl_alpha", "cl_min", "cl_max", "cd0", "cd2", "cl_cd0", "re_ref",

@@ -12,10 +12,11 @@ vtol-aero analyses (``docs/avl.md``).
 
 Mapped: the header (Sref, Cref, Bref, Xref/Yref/Zref; Mach and CDp noted), iYsym = 1 (every
 surface mirrored), SURFACE with Nchord/Cspace/Nspan/Sspace, YDUPLICATE 0, SCALE, TRANSLATE,
-ANGLE, CDCL; SECTION with Nspan (summed when the surface gives none), NACA, AIRFOIL, AFILE,
-CLAF, CDCL and CONTROL (gain, hinge, SgnDup, and a hinge vector as a gain factor). Skipped with a
-note: BODY, NOALBE, NOLOAD, DESIGN. COMPONENT/INDEX n becomes the surface's ``component``,
-NOWAKE its ``wake = false``. Rotors are not part of AVL's format: add ``[[rotor]]`` tables to the
+ANGLE, CDCL; SECTION with Nspan Sspace (each interval's own when the surface gives none),
+NACA, AIRFOIL, AFILE, CLAF, CDCL and CONTROL (gain, hinge, SgnDup, and a hinge vector as a gain
+factor). Skipped with a note: BODY, NOALBE, NOLOAD, DESIGN. COMPONENT/INDEX n becomes the
+surface's ``component``, NOWAKE its ``wake = false``. Rotors are not part of AVL's format: add
+``[[rotor]]`` tables to the
 TOML that ``vtol-aero import-avl`` writes.
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -372,22 +374,27 @@ def _read_surface(L: _Lines, kw_line: int, lu: float, iysym: int, notes: list[st
     if len(sections) < 2:
         raise L.error(kw_line, f"surface '{name}' has {len(sections)} SECTION(s)",
                       "give at least two sections (root and tip)")
-    le = np.array([s["xyz"] for s in sections]) * scale + trans
+    raw = np.array([s["xyz"] for s in sections])
+    le = raw * scale + trans
     le = le * lu
     chords = np.array([s["chord"] for s in sections]) * scale[0] * lu
     srf["mirror"] = ydup or iysym == 1
-    if nspan is None:
+    if nspan is None:  # each section's Nspan Sspace for the interval to the next
         per = [s["nspan"] for s in sections[:-1]]
         if any(n is None for n in per):
             missing = next(s["line"] for s in sections[:-1] if s["nspan"] is None)
             raise L.error(missing, f"surface '{name}' gives no Nspan, nor does this section",
                           "give Nspan Sspace on the surface's second line or on every section")
-        nspan = int(sum(per))
-        sspace = sections[0]["sspace"]
-        notes.append(f"line {kw_line} (surface '{name}'): {nspan} spanwise panels, the sum of "
-                     "the sections' Nspan, spaced over the whole surface")
-    srf["panels_span"] = nspan
-    srf["spacing_span"] = _avl_spacing_in(sspace)
+        bad = next((s for s in sections[:-1] if s["nspan"] < 1), None)
+        if bad is not None:
+            raise L.error(bad["line"], f"Nspan {bad['nspan']}", "give at least one strip")
+    else:
+        srf["panels_span"] = nspan
+        srf["spacing_span"] = _avl_spacing_in(sspace)
+        # AVL lays the spacing over the sections' y-z arc before SCALE (MAKESURF's YZLEN)
+        before, after = section_fractions(raw), section_fractions(le)
+        if not np.allclose(before, after, rtol=0.0, atol=1e-9):
+            srf["spacing_stations"] = [float(v) for v in before]
     if surface_polar is not None:
         srf["polar"] = surface_polar
     t = section_fractions(le)
@@ -401,6 +408,9 @@ def _read_surface(L: _Lines, kw_line: int, lu: float, iysym: int, notes: list[st
             d["claf"] = s["claf"]
         if s["polar"] is not None:
             d["polar"] = s["polar"]
+        if nspan is None and s is not sections[-1]:
+            d["panels_span"] = s["nspan"]
+            d["spacing_span"] = _avl_spacing_in(s["sspace"])
         out_sections.append(d)
     srf["airfoil"] = {"camber": 0.0}
     srf["section"] = out_sections
@@ -633,9 +643,15 @@ def write_avl_mass(aircraft: Aircraft, path: str | Path | None = None) -> str:
 
 
 def _surface_avl(srf, component: int | None = None) -> list[str]:
-    out = ["#" + "=" * 60, "SURFACE", srf.name,
-           f"{srf.panels_chord} {_avl_spacing(srf.spacing_chord):.8g} {srf.panels_span} "
-           f"{_avl_spacing(srf.spacing_span):.8g}   ! Nchord Cspace Nspan Sspace"]
+    per = srf.interval_spacing  # the sections' own strips (AVL's section Nspan Sspace)
+    if per is None:
+        out = ["#" + "=" * 60, "SURFACE", srf.name,
+               f"{srf.panels_chord} {_avl_spacing(srf.spacing_chord):.8g} {srf.panels_span} "
+               f"{_avl_spacing(srf.spacing_span):.8g}   ! Nchord Cspace Nspan Sspace"]
+    else:
+        out = ["#" + "=" * 60, "SURFACE", srf.name,
+               f"{srf.panels_chord} {_avl_spacing(srf.spacing_chord):.8g}   ! Nchord Cspace "
+               "(each section's Nspan Sspace)"]
     if component is not None:
         out += ["COMPONENT", str(component)]
     if not srf.wake:
@@ -644,22 +660,39 @@ def _surface_avl(srf, component: int | None = None) -> list[str]:
         out += ["YDUPLICATE", "0.0"]
     cd0, cd2, clm = srf.cd0, srf.cd2, srf.cl_max
     t_sec = section_fractions([s.le for s in srf.sections])
+    if srf.spacing_stations is not None and not np.allclose(srf.spacing_stations, t_sec,
+                                                            rtol=0.0, atol=1e-9):
+        stations = [round(float(v), 6) for v in srf.spacing_stations]
+        msg = (f"surface '{srf.name}': its strips are laid over spacing_stations {stations}, "
+               "which AVL cannot be told; AVL lays them over the written sections' arc length, "
+               "so the two lattices' strips differ (add sections, or give each section its own "
+               "Nspan, to pin them)")
+        warnings.warn(msg, stacklevel=3)
+        out.insert(3, "# " + msg)
     cuts = sorted({float(v) for c in srf.controls for v in c.span} | set(t_sec.tolist()))
     le = np.array([s.le for s in srf.sections])
     ch = np.array([s.chord for s in srf.sections])
     # a computed zero-lift angle's shift (vtol_aero.polars) is incidence to AVL
     tw = np.array([s.twist + s.incidence_shift for s in srf.sections])
     claf = np.array([s.claf for s in srf.sections])
+    if per is not None and len(cuts) != len(t_sec):
+        raise ValueError(f"surface '{srf.name}': a control ends between two sections, and its "
+                         "sections give their own strips (panels_span on each section); AVL "
+                         "would need a section there with a strip count of its own. Put a "
+                         "section at the control's end.")
     for t in cuts:
         # a section at t: the nearest given one's airfoil and polar (cuts inside an interval
         # take the interval's start)
         i = int(np.searchsorted(t_sec, t + 1e-12) - 1)
         i = min(max(i, 0), len(srf.sections) - 1)
         xyz = [float(np.interp(t, t_sec, le[:, k])) for k in range(3)]
+        strips = ("" if per is None or i >= len(per) else
+                  f" {per[i][0]} {_avl_spacing(per[i][1]):.8g}")
         out += ["#" + "-" * 40, "SECTION",
                 f"{xyz[0]:.8g} {xyz[1]:.8g} {xyz[2]:.8g} "
                 f"{float(np.interp(t, t_sec, ch)):.8g} "
-                f"{math.degrees(float(np.interp(t, t_sec, tw))):.8g}   ! Xle Yle Zle Chord Ainc"]
+                f"{math.degrees(float(np.interp(t, t_sec, tw))):.8g}{strips}   ! Xle Yle Zle "
+                f"Chord Ainc{' Nspan Sspace' if strips else ''}"]
         exact = np.isclose(t_sec, t, atol=1e-12)
         if not exact.any() and (srf.section_airfoil(i) is not srf.section_airfoil(i + 1)):
             raise ValueError(f"surface '{srf.name}': a control ends between two sections with "

@@ -167,13 +167,22 @@ def section_fractions(le: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)]) / np.sum(seg)
 
 
-def _snapped(t: np.ndarray, targets) -> np.ndarray:
+def _snapped(t: np.ndarray, targets, locked=()) -> np.ndarray:
     """Node fractions ``t`` with the nearest inner node moved onto each target in (0, 1); a target
-    whose nearest node is taken already, or would leave a strip of no width, is skipped."""
+    whose nearest node is taken already, or would leave a strip of no width, is skipped. Nodes
+    ``locked`` (indices) stay where they are and are not chosen."""
     t = t.copy()
     moved: set[int] = set()
+    free = np.ones(t.shape[0] - 2, dtype=bool)
+    free[[j - 1 for j in locked if 0 < j < t.shape[0] - 1]] = False
     for x in sorted({float(v) for v in targets if 1e-9 < v < 1.0 - 1e-9}):
-        j = int(np.argmin(np.abs(t[1:-1] - x))) + 1
+        on = np.flatnonzero(np.abs(t - x) < 1e-12)
+        if on.size:  # on a node already: it stays there
+            moved.update(on.tolist())
+            continue
+        if not free.any():
+            break
+        j = int(np.argmin(np.where(free, np.abs(t[1:-1] - x), np.inf))) + 1
         if j in moved or abs(t[j] - x) < 1e-12:
             moved.add(j)
             continue
@@ -181,6 +190,47 @@ def _snapped(t: np.ndarray, targets) -> np.ndarray:
             t[j] = x
             moved.add(j)
     return t
+
+
+def _section_nodes(t0: np.ndarray, t_sec: np.ndarray, surface: str) -> list[int]:
+    """The strip edge (node index into ``t0``) that each section takes, as AVL's MAKESURF picks
+    it: the nearest to the section's fraction, in order along the span and one per section."""
+    n, inner = t0.shape[0] - 1, t_sec[1:-1]
+    if inner.shape[0] > n - 1:
+        raise ValueError(f"surface '{surface}': {n} strips cannot give each of its "
+                         f"{inner.shape[0]} inner sections an edge of its own. Fix: raise its "
+                         f"panels_span to at least {inner.shape[0] + 1}.")
+    loc = [0]
+    for k, x in enumerate(inner):
+        lo, hi = loc[-1] + 1, n - (inner.shape[0] - k)  # leave a node for each one after
+        loc.append(lo + int(np.argmin(np.abs(t0[lo:hi + 1] - x))))
+    return loc + [n]
+
+
+def _edge_plan(local: list[np.ndarray], t_sec: np.ndarray, ends) -> tuple[np.ndarray, np.ndarray]:
+    """Strip edges between sections: ``local[k]`` holds the fractions of the interval from
+    section ``k`` to ``k + 1`` (the first 0) at which its edges sit, so each edge is a fixed
+    blend of the two sections' positions and moves with both. AVL lays out a surface's own
+    spacing so (MAKESURF: the nearest edge to each section is put on it and the edges between
+    two sections are stretched linearly to fit), and an interval's own spacing (section
+    Nspan Sspace) so directly. A control's span end inside an interval then takes the nearest
+    edge there that is not a section's. Returns ``t_fixed`` and ``t_select`` as
+    :class:`_SurfacePlan` keeps them."""
+    n = sum(f.shape[0] for f in local)
+    t_select = np.zeros((n + 1, t_sec.shape[0]))
+    on_section, row = [0], 0
+    for k, f in enumerate(local):
+        t_select[row:row + f.shape[0], k] = 1.0 - f
+        t_select[row:row + f.shape[0], k + 1] = f
+        row += f.shape[0]
+        on_section.append(row)
+    t_select[n, -1] = 1.0
+    t_fixed = np.zeros(n + 1)
+    t = t_select @ t_sec
+    moved = _snapped(t, ends, locked=on_section)
+    for j in np.flatnonzero(np.abs(moved - t) > 1e-12):
+        t_fixed[j], t_select[j] = moved[j], 0.0  # a control's end: a fixed fraction
+    return t_fixed, t_select
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,16 +279,22 @@ def _surface_plan(aircraft: Aircraft, isurf: int, comps: list) -> _SurfacePlan:
     seg = np.linalg.norm(np.diff(le[:, 1:], axis=0), axis=1)
     yz_arc = not np.any(seg < 1e-9)
     t_sec = section_fractions(le)
-    n = surf.panels_span
-    t0 = _spacing(n, surf.spacing_span)
     ends = [e for c in surf.controls for e in c.span]
-    t = _snapped(t0, [*t_sec[1:-1], *ends])
-    t_fixed, t_select = t.copy(), np.zeros((n + 1, len(t_sec)))
-    for j in range(1, n):
-        k = np.flatnonzero(np.abs(t_sec - t[j]) < 1e-12)
-        if k.size:  # on a section: it moves with the section
-            t_fixed[j], t_select[j, k[0]] = 0.0, 1.0
-    w = (_spaced((np.arange(n) + 0.5) / n, surf.spacing_span) - t0[:-1]) / np.diff(t0)
+    if surf.interval_spacing is None:
+        n = surf.panels_span
+        t0 = _spacing(n, surf.spacing_span)
+        w = (_spaced((np.arange(n) + 0.5) / n, surf.spacing_span) - t0[:-1]) / np.diff(t0)
+        stations = t_sec if surf.spacing_stations is None else np.asarray(
+            surf.spacing_stations)
+        loc = _section_nodes(t0, stations, surf.name)
+        local = [(t0[i:j] - t0[i]) / (t0[j] - t0[i]) for i, j in zip(loc[:-1], loc[1:])]
+    else:
+        local = [_spacing(m, kind)[:-1] for m, kind in surf.interval_spacing]
+        w = np.concatenate([(_spaced((np.arange(m) + 0.5) / m, kind) - f) / np.diff(
+            _spacing(m, kind)) for (m, kind), f in zip(surf.interval_spacing, local)])
+        n = w.shape[0]
+    t_fixed, t_select = _edge_plan(local, t_sec, ends)
+    t = t_fixed + t_select @ t_sec
     t_cp = t[:-1] + w * np.diff(t)
     controls = []
     for ctl in surf.controls:
@@ -266,8 +322,9 @@ def _half(plan: _SurfacePlan, le, chord, twist, t_sec, mirror: bool, xp):
     *parameter*, not of the length: with cosine spacing it is nearer the end where strips are
     narrower, which is what makes the discrete load converge fast (Drela, AVL 3 user guide,
     "Vortex Lattice Spacing Distributions"). Also as there, the strip edge nearest each inner
-    section and each control's span end is moved onto it, so a break or a control edge never
-    cuts a strip."""
+    section is put on it and the edges between two sections are stretched to fit
+    (:func:`_edge_plan`), and the edge nearest a control's span end is moved onto it, so a break
+    or a control edge never cuts a strip."""
     t = xp.asarray(plan.t_fixed) + xp.asarray(plan.t_select) @ t_sec  # snapped edges move
 
     def at(tq):

@@ -228,6 +228,13 @@ def _skewed_slipstream(points, hub, axis, radius, u_inf, r_st, va_r, vt_r, va_me
     return (va_here * g * inside)[:, None] * down + swirl_speed[:, None] * t_dir
 
 
+def _refined(section, refine: int):
+    """A section whose own strip count (AVL's section Nspan) is ``refine`` times finer."""
+    if section.panels_span is None:
+        return section
+    return dataclasses.replace(section, panels_span=refine * section.panels_span)
+
+
 class ReferenceModel(eqx.Module):
     """The reference ("high-fidelity" stand-in) model of an aircraft file.
 
@@ -267,7 +274,8 @@ class ReferenceModel(eqx.Module):
         if aircraft.surfaces:
             fine = dataclasses.replace(aircraft, surfaces=tuple(
                 dataclasses.replace(s, panels_chord=int(np.ceil(1.5 * s.panels_chord)),
-                                    panels_span=refine * s.panels_span)
+                                    panels_span=refine * s.panels_span,
+                                    sections=tuple(_refined(sec, refine) for sec in s.sections))
                 for s in aircraft.surfaces))
             self.geometry = build_lattice_geometry(fine)
             self.vlm = build_vortex_lattice(self.geometry)
