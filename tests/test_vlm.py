@@ -78,6 +78,22 @@ def test_elliptic_wing_span_efficiency():
     assert float(e) == pytest.approx(1.0, abs=0.005)
 
 
+def test_strip_areas_sum_to_the_surface_area_of_a_swept_wing():
+    # a trapezoid of chords c_r, c_t whose leading edge runs a length L across the flow (y-z)
+    # has area (c_r + c_t) / 2 * L per side however far its tip is swept back; the strips' areas
+    # (chord x width) must add up to it. Until 2026-12-22 a strip's width was its leading edge's
+    # 3-D length, 1 / cos(sweep) too much (here 35 deg: +22 %), and with it its profile drag
+    from vtol_aero.lattice import build_lattice_geometry
+
+    semi, sweep, dihedral = 2.0, np.radians(35.0), np.radians(6.0)
+    tip = [semi * np.tan(sweep), semi, semi * np.tan(dihedral)]
+    ac = vtol_aero.parse_aircraft(wing_dict(span=2 * semi, panels_span=9, sections=[
+        {"le": [0.0, 0.0, 0.0], "chord": 1.0}, {"le": tip, "chord": 0.4}]))
+    g = build_lattice_geometry(ac)
+    area = 2 * 0.5 * (1.0 + 0.4) * np.hypot(semi, tip[2])
+    assert float(np.sum(g.strip_chord * g.strip_width)) == pytest.approx(area, rel=1e-12)
+
+
 def test_biot_savart_infinite_line_limit():
     # a long straight filament at distance h induces Gamma / (2 pi h) (Biot-Savart)
     h = 0.3

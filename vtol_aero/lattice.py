@@ -35,7 +35,7 @@ class LatticeGeometry:
     strip: np.ndarray  # (N,) strip index of each panel
     panel_weight: np.ndarray  # (N,) the panel's fraction of its strip's chord (sums to 1)
     strip_chord: np.ndarray  # (S,)
-    strip_width: np.ndarray  # (S,) length of the strip's leading-edge segment
+    strip_width: np.ndarray  # (S,) the strip's width in the y-z plane (across the flow)
     strip_center: np.ndarray  # (S, 3) quarter-chord point at mid-strip
     strip_normal: np.ndarray  # (S, 3)
     strip_cd0: np.ndarray  # (S,)
@@ -404,7 +404,11 @@ def _surface_arrays(plan: _SurfacePlan, n_controls: int, le, chord, twist, mirro
               "control_gain": gain.reshape(n * m, n_controls),
               "panel_weight": xp.broadcast_to(xp.asarray(xb - xa), (n, m)).reshape(-1),
               "corners": corners.reshape(-1, 4, 3)}
-    strips = {"strip_chord": cmid, "strip_width": xp.sqrt(xp.sum((p1 - p0) ** 2, axis=1)),
+    # the width across the flow, in the y-z plane (AVL's WSTRIP): strip area = chord x width. The
+    # leading edge's 3-D length (used until 2026-12-22) counts its sweep too, and overstated a
+    # swept strip's area by 1 / cos(sweep): its profile drag that much high, its cl low
+    width = xp.sqrt(xp.sum((p1 - p0)[:, 1:] ** 2, axis=1))
+    strips = {"strip_chord": cmid, "strip_width": width,
               "strip_center": 0.5 * (p0 + p1) + (0.25 * cmid)[:, None] * x_hat,
               "strip_normal": n0, "strip_cd0": polar[:, 0], "strip_cd2": polar[:, 1],
               "strip_cl_max": polar[:, 2]}
