@@ -23,8 +23,11 @@ def test_bundled_paper_dataset_follows_the_protocol():
     ok = ds.status == "ok"
     n_train = int(np.sum(ok & (ds.split == "train")))
     n_val = int(np.sum(ok & (ds.split == "validation")))
-    assert n_train + n_val == int(ok.sum())  # every usable row is in one split
-    assert n_val == pytest.approx(ok.sum() * 17 / 87, abs=1)  # the paper's proportion
+    if ok.sum() >= 87:  # the paper's 70 train / 17 validation rows (of its 87 usable)
+        assert (n_train, n_val) == (70, 17)
+    else:  # fewer usable rows: every one in a split, in the paper's proportion
+        assert n_train + n_val == int(ok.sum())
+        assert n_val == pytest.approx(ok.sum() * 17 / 87, abs=1)
     assert set(ds.status) <= {"ok", "not_converged", "outlier"}
     assert np.all(ds.inputs[:, PAPER_INPUTS.index("rpm_hover")] == 5000.0)
 

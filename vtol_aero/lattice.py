@@ -192,6 +192,13 @@ def _snapped(t: np.ndarray, targets, locked=()) -> np.ndarray:
     return t
 
 
+def _strip_spacing(n: int, kind) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` strips spaced by ``kind``: their edges as fractions (n + 1,) and where each strip's
+    control station sits within it (n,), at the middle of the spacing parameter."""
+    edges = _spacing(n, kind)
+    return edges, (_spaced((np.arange(n) + 0.5) / n, kind) - edges[:-1]) / np.diff(edges)
+
+
 def _section_nodes(t0: np.ndarray, t_sec: np.ndarray, surface: str) -> list[int]:
     """The strip edge (node index into ``t0``) that each section takes, as AVL's MAKESURF picks
     it: the nearest to the section's fraction, in order along the span and one per section."""
@@ -281,18 +288,16 @@ def _surface_plan(aircraft: Aircraft, isurf: int, comps: list) -> _SurfacePlan:
     t_sec = section_fractions(le)
     ends = [e for c in surf.controls for e in c.span]
     if surf.interval_spacing is None:
-        n = surf.panels_span
-        t0 = _spacing(n, surf.spacing_span)
-        w = (_spaced((np.arange(n) + 0.5) / n, surf.spacing_span) - t0[:-1]) / np.diff(t0)
+        t0, w = _strip_spacing(surf.panels_span, surf.spacing_span)
         stations = t_sec if surf.spacing_stations is None else np.asarray(
             surf.spacing_stations)
         loc = _section_nodes(t0, stations, surf.name)
         local = [(t0[i:j] - t0[i]) / (t0[j] - t0[i]) for i, j in zip(loc[:-1], loc[1:])]
     else:
-        local = [_spacing(m, kind)[:-1] for m, kind in surf.interval_spacing]
-        w = np.concatenate([(_spaced((np.arange(m) + 0.5) / m, kind) - f) / np.diff(
-            _spacing(m, kind)) for (m, kind), f in zip(surf.interval_spacing, local)])
-        n = w.shape[0]
+        per = [_strip_spacing(m, kind) for m, kind in surf.interval_spacing]
+        local = [edges[:-1] for edges, _ in per]
+        w = np.concatenate([w_k for _, w_k in per])
+    n = w.shape[0]
     t_fixed, t_select = _edge_plan(local, t_sec, ends)
     t = t_fixed + t_select @ t_sec
     t_cp = t[:-1] + w * np.diff(t)
