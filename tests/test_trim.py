@@ -255,6 +255,33 @@ def test_starts_side_by_side_give_the_trims_of_starts_one_after_another(lowfi):
             assert pa == pb
 
 
+@pytest.mark.parametrize("speed", [3.0, 20.0, 40.0])
+def test_the_sqp_method_and_ipopt_find_the_same_least_power_trim(speed):
+    # two independent solvers (CasADi's SQP method, which solve_trim tries first, and IPOPT
+    # alone) on the analytic aircraft reach the same trim, each balanced to its tolerance, and
+    # the SQP method's multipliers give the same design slope as IPOPT's KKT point
+    from conftest import BOX, OUT, toy
+
+    from trim.sensitivity import sensitivity
+
+    model = TrimModel("toy", toy(slope=4.5, a0=0.05, cd0=0.03, cm0=0.02, power=1.0), OUT,
+                      dict(BOX), vtol_aero.load_aircraft("default"))
+    auto, ipopt = solve_trim(model, speed), solve_trim(model, speed, solver="ipopt")
+    assert auto.ok and ipopt.ok, (auto.message, ipopt.message)
+    assert auto.message.startswith("trimmed: SQP") and ipopt.message.startswith("trimmed: IPOPT")
+    assert max(abs(v) for v in auto.residuals.values()) < 1e-6
+    assert auto.power_W == pytest.approx(ipopt.power_W, rel=1e-7)
+    # the same controls, to 1e-3 of each one's range (hover-rotor RPM near 0 costs its cube:
+    # nearly flat there, so the two stop up to ~1 RPM apart)
+    span = np.ptp(np.array(list(BOX.values())), axis=1)
+    assert np.all(np.abs(auto.inputs - ipopt.inputs) <= 1e-3 * span), (auto.inputs, ipopt.inputs)
+    if not auto.active_bounds:
+        s_a, s_i = sensitivity(model, auto, "mass"), sensitivity(model, ipopt, "mass")
+        assert s_a.power_W == pytest.approx(s_i.power_W, rel=1e-5)
+    with pytest.raises(ValueError, match="solver 'snopt'; expected 'auto'"):
+        solve_trim(model, speed, solver="snopt")
+
+
 def test_requests_outside_the_box_or_infeasible_return_a_status(lowfi):
     r = solve_trim(lowfi, 80.0)
     assert r.status == "outside_trusted_box" and "80" in r.message

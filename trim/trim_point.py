@@ -1,4 +1,4 @@
-"""Trim points, solved by IPOPT through the bridge.
+"""Trim points, solved by CasADi's SQP method and IPOPT through the bridge.
 
 Steady flight at speed V on flight-path angle gamma, in wind axes (the model's lift and drag
 already include every rotor's thrust)::
@@ -13,6 +13,13 @@ hover pitch attitude.
 Decision variables are scaled to [0, 1] over the model's trusted box, so trim never leaves the
 region where a surrogate was trained. The NLP is built once per model and problem kind and
 reused (speed and flight-path angle are parameters, fixed controls enter as bounds).
+
+Each cold start is tried first with CasADi's ``sqpmethod`` (BFGS, its ``qrqp`` QP solver): on a
+problem of five to seven variables IPOPT's own work costs 0.6-1 ms an iteration, more than the
+model's evaluation, where an SQP iteration costs a small fraction of that. A start the SQP method
+does not converge to a trim is solved again by IPOPT, whose statuses give the verdict (no trim
+in the box, or none found), as do warm starts and the elastic form, which IPOPT alone solves.
+``solver="ipopt"`` solves every start with IPOPT.
 """
 
 from __future__ import annotations
@@ -201,6 +208,24 @@ class TrimNLP:
             self._solvers[key] = ca.nlpsol(name, "ipopt", self.problem, opts)
         return self._solvers[key]
 
+    def get_sqp(self, slot: int = 0):
+        """CasADi's SQP method on this NLP (BFGS, the ``qrqp`` QP solver), one per ``slot``, as
+        :meth:`get_solver`; its tolerances are IPOPT's (1e-9 on the trim equations)."""
+        key = ("sqp", slot)
+        if key not in self._solvers:
+            opts = {"print_time": 0, "print_header": False, "print_iteration": False,
+                    "print_status": False, "hessian_approximation": "limited-memory",
+                    "qpsol": "qrqp", "qpsol_options": {"print_iter": False,
+                                                        "print_header": False,
+                                                        "error_on_fail": False},
+                    "max_iter": 100, "tol_pr": 1e-9, "tol_du": 1e-8, "error_on_fail": False,
+                    # a start that wanders where the model is not finite fails, and IPOPT then
+                    # solves it: no warning for the user to read
+                    "show_eval_warnings": False}
+            name = casadi_name(f"trim_{self.model.name}_sqp_{slot}")
+            self._solvers[key] = ca.nlpsol(name, "sqpmethod", self.problem, opts)
+        return self._solvers[key]
+
     def guesses(self, speed):
         """Initial guesses in physical units: hover-like, transition-like and cruise-like."""
         base = {"alpha_deg": 2.0, "elevator_deg": 0.0}
@@ -215,7 +240,7 @@ class TrimNLP:
         return [np.array([gs[n] for n in self.names]) for gs in order]
 
     def solve(self, speed, gamma, fixed: dict, x0_phys, mass_props, lam=None, max_iter=None,
-              weight=0.0, slot: int = 0):
+              weight=0.0, slot: int = 0, sqp: bool = False):
         n_u = len(self.names)
         lbx = np.zeros(n_u)
         ubx = np.ones(n_u)
@@ -229,11 +254,15 @@ class TrimNLP:
             u0 = np.r_[u0, np.zeros(n_s)]
         t0 = time.perf_counter()
         args = dict(x0=u0, p=[speed, gamma, *mass_props, weight], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
-        solver = self.get_solver(lam is not None, max_iter, slot)
-        if lam is not None:
-            args.update(lam_x0=lam[0], lam_g0=lam[1])
+        if sqp:
+            solver = self.get_sqp(slot)
+        else:
+            solver = self.get_solver(lam is not None, max_iter, slot)
+            if lam is not None:
+                args.update(lam_x0=lam[0], lam_g0=lam[1])
         sol = solver(**args)
         st = dict(solver.stats())
+        st["solver"] = "SQP" if sqp else "IPOPT"
         st["lam"] = (sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
         u = np.clip(sol["x"].full().ravel()[:n_u], lbx[:n_u], ubx[:n_u])  # IPOPT relaxes
         return u, st, time.perf_counter() - t0  # bounds by ~1e-8
@@ -345,7 +374,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
                hessian: str = "limited-memory", tol: float = 1e-6, mass: float | None = None,
                cg=None, max_starts: int | None = None, max_iter: int | None = None,
                elastic: bool = False, elastic_weights: tuple | None = None,
-               threads: int | None = None) -> TrimResult:
+               threads: int | None = None, solver: str = "auto") -> TrimResult:
     """Least-power steady flight at ``speed`` [m/s] on ``flight_path_angle`` [rad].
 
     ``fixed`` pins decision variables (``tilt_deg``, ``rpm_hover``, ...; names as in the result's
@@ -360,9 +389,14 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     :data:`ELASTIC_WEIGHTS`): the corridor continues from a neighbour's least-violation point at
     the last weight alone. ``threads`` runs that many starts side by side (default
     :func:`start_threads`: one per core this process may use, so one in a pinned worker); the
-    result does not depend on it.
+    result does not depend on it. ``solver``: "auto" tries each cold start with the SQP method
+    first and solves it with IPOPT where that finds no trim (see the module's docstring); "ipopt"
+    uses IPOPT alone.
     Infeasible requests and speeds outside the trusted box come back as a status, never raise.
     """
+    if solver not in ("auto", "ipopt"):
+        raise ValueError(f"solve_trim: solver {solver!r}; expected 'auto' (SQP, then IPOPT "
+                         "where it finds no trim) or 'ipopt'.")
     fixed = dict(fixed or {})
     mass_props = mass_properties(model.aircraft, mass, cg)
     gamma_deg = math.degrees(flight_path_angle)
@@ -390,7 +424,7 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     if asymmetric:  # the symmetric optimum is a good start (and a feasible point) for this one
         fixed_sym = {k: v for k, v in fixed.items() if k in _SYM}
         sym = solve_trim(model, speed, flight_path_angle, fixed=fixed_sym, hessian=hessian,
-                         tol=tol, mass=mass, cg=cg)
+                         tol=tol, mass=mass, cg=cg, solver=solver)
         if sym.ok:
             xs = sym.inputs
             starts.insert(0, np.array([xs[1], xs[2], xs[3], xs[4], xs[5], xs[6], xs[7]]))
@@ -398,18 +432,27 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         starts.insert(0, np.array([x0.get(n, s) for n, s in zip(nlp.names, starts[0])]))
     lams = [lam0 if (x0 and k == 0) else None for k in range(len(starts))]
 
+    use_sqp = (solver == "auto" and not elastic and hessian == "limited-memory"
+               and max_iter is None)
+
     def attempt(start, lam, weight, slot=0):
         t0 = time.perf_counter()
-        u, st, _ = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam, max_iter,
-                             weight, slot)
-        x = nlp.inputs(u, speed)
-        res, out = nlp.residuals(x, flight_path_angle, mass_props)
-        worst = max(abs(v) for v in res.values())
-        # a point whose residuals (recomputed by the model) are within tol is a trim, whatever
-        # IPOPT's status: one that stopped at its iteration limit on such a point has found a
-        # trim it has not proven least power (the reference model at 10 m/s: residuals 1e-10
-        # after 200 iterations, reported "infeasible" before)
-        ok = bool(worst < tol) and math.isfinite(out["power"])
+        iters = 0
+        for sqp in ((True, False) if use_sqp and lam is None else (False,)):
+            u, st, _ = nlp.solve(speed, flight_path_angle, fixed, start, mass_props, lam,
+                                 max_iter, weight, slot, sqp=sqp)
+            iters += int(st.get("iter_count", 0))
+            x = nlp.inputs(u, speed)
+            res, out = nlp.residuals(x, flight_path_angle, mass_props)
+            worst = max(abs(v) for v in res.values())
+            # a point whose residuals (recomputed by the model) are within tol is a trim,
+            # whatever IPOPT's status: one that stopped at its iteration limit on such a point
+            # has found a trim it has not proven least power (the reference model at 10 m/s:
+            # residuals 1e-10 after 200 iterations, reported "infeasible" before)
+            ok = bool(worst < tol) and math.isfinite(out["power"])
+            if not sqp or (ok and st.get("success")):
+                break  # the SQP method's trim, or IPOPT's verdict
+        st["iter_count"] = iters
         return (ok, -out["power"] if ok else -worst, u, x, res, out, st, time.perf_counter() - t0)
 
     weights = (tuple(elastic_weights or ELASTIC_WEIGHTS)) if elastic else (0.0,)
@@ -427,6 +470,8 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
         slots = range(len(tried), len(tried) + len(runs))
         for k, (_, lam) in zip(slots, runs):  # built here, not by two threads at once
             nlp.get_solver(lam is not None, max_iter, k)
+            if use_sqp:
+                nlp.get_sqp(k)
         with ThreadPoolExecutor(max_workers=n_par) as pool:
             tried += list(pool.map(lambda a: attempt(a[1][0], a[1][1], weights[0], a[0]),
                                    zip(slots, runs)))
@@ -469,7 +514,8 @@ def solve_trim(model: TrimModel, speed: float, flight_path_angle: float = 0.0,
     converged = bool(st.get("success", False))
     if ok:
         status = "trimmed"
-        msg = f"trimmed: IPOPT {st.get('return_status')}; residuals below {tol:g}"
+        msg = (f"trimmed: {st.get('solver', 'IPOPT')} {st.get('return_status')}; residuals "
+               f"below {tol:g}")
         if not converged:
             msg += (" (the least power found, not proven a local optimum: IPOPT stopped before "
                     "its optimality test passed; more iterations, max_iter, may lower it)")
