@@ -75,15 +75,18 @@ class TrimResult:
     time_s: float = 0.0
     active_bounds: list = field(default_factory=list)
     limit: str = ""  # the limit that blocks an infeasible point
-    multipliers: tuple | None = field(default=None, repr=False)  # IPOPT's (lam_x, lam_g)
+    # the solver's (lam_x, lam_g) at the solution (the SQP method's or IPOPT's: CasADi gives
+    # both in one sign convention)
+    multipliers: tuple | None = field(default=None, repr=False)
     # the other starts' trims, [(inputs (8,), power [W])], distinct from this one: local optima
     # that cost more on this model (and may cost less on the truth)
     alternatives: list = field(default_factory=list, repr=False)
     # (weight [N], reference point - cg in x and z [m]) the trim was solved for
     mass_props: tuple | None = field(default=None, repr=False)
     asymmetric: bool = field(default=False, repr=False)
-    # IPOPT's optimality test passed at this point; a trim with False satisfies the trim
-    # equations but is only the least power found (IPOPT stopped at its iteration limit)
+    # the solver's optimality test passed at this point (the SQP method's or IPOPT's); a trim
+    # with False satisfies the trim equations but is only the least power found (IPOPT stopped
+    # at its iteration limit)
     converged: bool = True
 
     @property
