@@ -232,8 +232,11 @@ def _edge_plan(local: list[np.ndarray], t_sec: np.ndarray, ends) -> tuple[np.nda
         row += f.shape[0]
         on_section.append(row)
     t_select[n, -1] = 1.0
-    t_fixed = np.zeros(n + 1)
     t = t_select @ t_sec
+    # the end sections sit at 0 and 1 whatever the geometry: their share is a constant, so a
+    # surface of two sections has fixed edge fractions (and a rebuilt lattice no traced ones)
+    t_fixed = t_select[:, -1].copy()
+    t_select[:, [0, -1]] = 0.0
     moved = _snapped(t, ends, locked=on_section)
     for j in np.flatnonzero(np.abs(moved - t) > 1e-12):
         t_fixed[j], t_select[j] = moved[j], 0.0  # a control's end: a fixed fraction
@@ -330,7 +333,9 @@ def _half(plan: _SurfacePlan, le, chord, twist, t_sec, mirror: bool, xp):
     section is put on it and the edges between two sections are stretched to fit
     (:func:`_edge_plan`), and the edge nearest a control's span end is moved onto it, so a break
     or a control edge never cuts a strip."""
-    t = xp.asarray(plan.t_fixed) + xp.asarray(plan.t_select) @ t_sec  # snapped edges move
+    t = xp.asarray(plan.t_fixed)  # the edges' fractions; those blended from inner sections move
+    if plan.t_select.any():
+        t = t + xp.asarray(plan.t_select) @ t_sec
 
     def at(tq):
         c = xp.interp(tq, t_sec, chord)
