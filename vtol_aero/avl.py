@@ -16,8 +16,7 @@ ANGLE, CDCL; SECTION with Nspan Sspace (each interval's own when the surface giv
 NACA, AIRFOIL, AFILE, CLAF, CDCL and CONTROL (gain, hinge, SgnDup, and a hinge vector as a gain
 factor). Skipped with a note: BODY, NOALBE, NOLOAD, DESIGN. COMPONENT/INDEX n becomes the
 surface's ``component``, NOWAKE its ``wake = false``. Rotors are not part of AVL's format: add
-``[[rotor]]`` tables to the
-TOML that ``vtol-aero import-avl`` writes.
+``[[rotor]]`` tables to the TOML that ``vtol-aero import-avl`` writes.
 """
 
 from __future__ import annotations
